@@ -172,6 +172,8 @@ mod tests {
             "sim",
             "--duration",
             "1.5",
+            "--arm",
+            "in-process",
             "--quiet",
             "--out",
             out.to_str().unwrap(),

@@ -189,6 +189,43 @@ impl SimulatedUr5 {
     }
 }
 
+/// An arm the closed loop drives: joint state in, `speedj` out, time moved on by `advance`.
+pub trait Plant {
+    /// Joint angles (rad).
+    fn q(&self) -> Joints;
+    /// Joint speeds (rad/s).
+    fn qd(&self) -> Joints;
+    /// Joint accelerations (rad/s²) over the last advance.
+    fn qdd(&self) -> Joints;
+    /// Follow the joint speeds `qd` (rad/s) with accelerations up to `accel` (rad/s²).
+    fn speedj(&mut self, qd: Joints, accel: f64);
+    /// Let `dt` seconds pass.
+    fn advance(&mut self, dt: f64);
+    /// Commands not delivered plus state reads that failed, over the whole run (0 for an
+    /// arm in process).
+    fn link_errors(&self) -> u64 {
+        0
+    }
+}
+
+impl Plant for SimulatedUr5 {
+    fn q(&self) -> Joints {
+        Self::q(self)
+    }
+    fn qd(&self) -> Joints {
+        Self::qd(self)
+    }
+    fn qdd(&self) -> Joints {
+        Self::qdd(self)
+    }
+    fn speedj(&mut self, qd: Joints, accel: f64) {
+        Self::speedj(self, qd, accel)
+    }
+    fn advance(&mut self, dt: f64) {
+        Self::advance(self, dt)
+    }
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;

@@ -2,8 +2,10 @@
 //! (a lagging, acceleration-limited velocity servo, not the MPC's model) towards a hand
 //! reference, with every figure a user checks the controller by.
 
-use crate::plant::{PlantConfig, SimulatedUr5};
+use crate::plant::{Plant, PlantConfig, SimulatedUr5};
 use crate::scenario::{start_joints, Scenario};
+use crate::sim_emulated::EmulatedArm;
+use crate::ur::ControllerVersion;
 use serde::Serialize;
 use std::time::Instant;
 use teleop_core::forecast::{HandPredictor, LinearExtrapolation, Pose};
@@ -22,6 +24,19 @@ pub struct SimOptions {
     pub plant: PlantConfig,
     /// Constraint checks per control interval on the continuously moving plant.
     pub checks_per_step: usize,
+    /// Where the simulated arm runs.
+    pub arm: SimArm,
+}
+
+/// Where the simulated UR5 of a simulation runs.
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub enum SimArm {
+    /// In this process, in simulated time: deterministic and as fast as the CPU allows.
+    InProcess,
+    /// Inside a UR emulator of this controller version on loopback, reached through the UR
+    /// client (URScript `speedj` out, RTDE or real-time state in), in wall time: the live
+    /// code path. The constraint figures are then those of the state the client read.
+    Emulator(ControllerVersion),
 }
 
 impl Default for SimOptions {
@@ -31,6 +46,7 @@ impl Default for SimOptions {
             mpc: MpcConfig::paper(),
             plant: PlantConfig::default(),
             checks_per_step: 10,
+            arm: SimArm::InProcess,
         }
     }
 }
@@ -192,6 +208,10 @@ pub struct Summary {
     pub deadline_misses: usize,
     /// Steps whose optimization did not end well (QP failure or bad input).
     pub failed_steps: usize,
+    /// Where the arm ran: `in-process` or `emulator <version>`.
+    pub arm: String,
+    /// Commands the UR client could not send plus state reads that failed (emulator only).
+    pub ur_link_errors: u64,
     /// Every constraint: worst value, worst violation, time in violation.
     pub constraints: std::collections::BTreeMap<String, ConstraintRecord>,
 }
@@ -222,7 +242,12 @@ pub fn run(
     let arm = *mpc.arm();
     let ts = cfg.ts;
     let steps = (options.duration / ts).round().max(0.0) as usize;
-    let mut plant = SimulatedUr5::new(options.plant, start_joints());
+    let mut plant: Box<dyn Plant> = match options.arm {
+        SimArm::InProcess => Box::new(SimulatedUr5::new(options.plant, start_joints())),
+        SimArm::Emulator(version) => {
+            Box::new(EmulatedArm::start(version, options.plant, start_joints())?)
+        }
+    };
     let mut predictor = LinearExtrapolation::default();
     let mut forecast = [scenario.pose(0.0); MAX_HORIZON];
     let mut log = Vec::with_capacity(steps);
@@ -406,6 +431,11 @@ pub fn run(
         log.push(record);
     }
     summary.steps = steps;
+    summary.ur_link_errors = plant.link_errors();
+    summary.arm = match options.arm {
+        SimArm::InProcess => "in-process".into(),
+        SimArm::Emulator(v) => format!("emulator {v}"),
+    };
     summary.solve_us = TimeStats::of(&times);
     let (se_pos, se_rot, n_track) = feasible_tracking(&tracking, cfg.horizon);
     summary.tracking_steps = n_track;

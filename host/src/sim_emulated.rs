@@ -1,48 +1,15 @@
-//! The arm of `teleop sim --via-emulator`: the simulated UR5 inside a UR emulator on
+//! The arm of `teleop sim --arm emulator` (the default): the simulated UR5 inside a UR emulator on
 //! loopback, reached only through the UR client, so the simulation exercises the live code
-//! path (URScript `speedj` out, RTDE or real-time state in). [`Plant`] is what the closed
-//! loop needs of an arm; [`SimulatedUr5`] (in process, simulated time) and
-//! [`EmulatedArm`] (emulator, wall time) both implement it.
+//! path (URScript `speedj` out, RTDE or real-time state in). It implements [`Plant`] in
+//! wall time, as the in-process [`crate::plant::SimulatedUr5`] does in simulated time.
 
 use crate::emulator::{Emulator, EmulatorConfig};
-use crate::plant::{PlantConfig, SimulatedUr5};
+use crate::plant::{Plant, PlantConfig};
 use crate::ur::client::{ClientConfig, UrClient};
 use crate::ur::{ControllerVersion, RobotState};
 use anyhow::{bail, Context};
 use std::time::{Duration, Instant};
 use teleop_core::types::Joints;
-
-/// An arm the closed loop drives: joint state in, `speedj` out, time moved on by `advance`.
-pub trait Plant {
-    /// Joint angles (rad).
-    fn q(&self) -> Joints;
-    /// Joint speeds (rad/s).
-    fn qd(&self) -> Joints;
-    /// Joint accelerations (rad/s²) over the last advance.
-    fn qdd(&self) -> Joints;
-    /// Follow the joint speeds `qd` (rad/s) with accelerations up to `accel` (rad/s²).
-    fn speedj(&mut self, qd: Joints, accel: f64);
-    /// Let `dt` seconds pass.
-    fn advance(&mut self, dt: f64);
-}
-
-impl Plant for SimulatedUr5 {
-    fn q(&self) -> Joints {
-        SimulatedUr5::q(self)
-    }
-    fn qd(&self) -> Joints {
-        SimulatedUr5::qd(self)
-    }
-    fn qdd(&self) -> Joints {
-        SimulatedUr5::qdd(self)
-    }
-    fn speedj(&mut self, qd: Joints, accel: f64) {
-        SimulatedUr5::speedj(self, qd, accel)
-    }
-    fn advance(&mut self, dt: f64) {
-        SimulatedUr5::advance(self, dt)
-    }
-}
 
 /// The simulated UR5 behind an emulator on loopback (ephemeral ports), seen through a
 /// [`UrClient`]. Time is wall time: `advance(dt)` sleeps until `dt` after the previous
@@ -163,11 +130,15 @@ impl Plant for EmulatedArm {
             }
         }
     }
+    fn link_errors(&self) -> u64 {
+        self.send_errors + self.read_errors
+    }
 }
 
 #[cfg(test)]
 mod tests {
     use super::*;
+    use crate::plant::SimulatedUr5;
 
     /// A constant speed command moves the emulated arm as the in-process servo moves, and
     /// what the client reads is what the emulator holds.

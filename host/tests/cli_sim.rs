@@ -46,6 +46,9 @@ fn sim_writes_summary_log_plots_and_exported_qps() {
         assert!(summary.get(field).is_some(), "summary lacks {field}");
     }
     assert_eq!(summary["steps"], 30);
+    // The default arm is the emulator, reached through the UR client.
+    assert_eq!(summary["arm"], "emulator 5.9.0.0");
+    assert_eq!(summary["ur_link_errors"], 0);
     for q in ["mean", "p50", "p99", "max"] {
         assert!(summary["solve_us"][q].as_f64().unwrap() > 0.0);
     }
@@ -87,6 +90,9 @@ fn sim_rejects_bad_arguments_with_a_message() {
         vec!["sim", "--scenario", "/nonexistent/file.csv"],
         vec!["sim", "--duration", "-1"],
         vec!["sim", "--mocap", "/nonexistent/clip.csv"],
+        vec!["sim", "--ur-version", "9.9"],
+        vec!["sim", "--ur-version", "five"],
+        vec!["sim", "--arm", "elsewhere"],
     ] {
         let out = teleop(&args);
         assert!(!out.status.success(), "{args:?} should fail");

@@ -261,3 +261,57 @@ fn mpc_through_the_ur_client_against_the_emulator_keeps_the_papers_constraints()
         "{figures:?}"
     );
 }
+
+/// `teleop sim`'s default arm: the same closed loop as in process, but the simulated UR5
+/// runs inside the emulator and is reached only through the UR client (RTDE on e-Series,
+/// the real-time interface on CB3). The figures agree with the in-process run to within
+/// what wall-time scheduling and 2 ms (or 8 ms) state packets can change.
+#[test]
+fn sim_through_the_emulator_matches_the_in_process_sim() {
+    for version in [ControllerVersion::new(5, 9), ControllerVersion::new(3, 2)] {
+        let checks = (0.1 * version.stream_hz()).round() as usize;
+        let run = |arm| {
+            sim::run(
+                &PaperScenario::new(),
+                &SimOptions {
+                    duration: 12.0,
+                    arm,
+                    checks_per_step: checks,
+                    ..Default::default()
+                },
+                |_| {},
+                &mut |_| {},
+            )
+            .unwrap()
+            .summary
+        };
+        let emulated = run(sim::SimArm::Emulator(version));
+        let local = run(sim::SimArm::InProcess);
+        println!(
+            "{version}: emulator z {:.4} δ {:.4} RMSE {:.1} mm | in-process z {:.4} δ {:.4} RMSE {:.1} mm",
+            emulated.min_type1_z_m,
+            emulated.min_type2_delta,
+            emulated.tracking_rmse_pos_all_m * 1e3,
+            local.min_type1_z_m,
+            local.min_type2_delta,
+            local.tracking_rmse_pos_all_m * 1e3
+        );
+        assert_eq!(emulated.arm, format!("emulator {version}"));
+        assert_eq!(emulated.ur_link_errors, 0, "{emulated:?}");
+        assert_eq!(emulated.failed_steps, 0, "{emulated:?}");
+        assert!(emulated.min_type1_z_m >= 0.148, "{emulated:?}");
+        assert!(emulated.min_type2_delta >= 0.97, "{emulated:?}");
+        assert!(
+            emulated.max_joint_accel <= MpcConfig::paper().accel_limit + 1e-9,
+            "{emulated:?}"
+        );
+        assert!((emulated.min_type1_z_m - local.min_type1_z_m).abs() < 0.003);
+        assert!((emulated.min_type2_delta - local.min_type2_delta).abs() < 0.03);
+        assert!(
+            (emulated.tracking_rmse_pos_all_m - local.tracking_rmse_pos_all_m).abs() < 0.01,
+            "RMSE {} vs {}",
+            emulated.tracking_rmse_pos_all_m,
+            local.tracking_rmse_pos_all_m
+        );
+    }
+}

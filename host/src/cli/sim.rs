@@ -3,7 +3,8 @@
 use crate::plot::{figure, Panel, Series};
 use crate::qp_format::QpRecord;
 use crate::scenario::{start_pose, PaperScenario, SampledScenario, Scenario};
-use crate::sim::{run, SimOptions, StepRecord};
+use crate::sim::{run, SimArm, SimOptions, StepRecord};
+use crate::ur::ControllerVersion;
 use anyhow::{bail, Context, Result};
 use clap::Args;
 use indicatif::{ProgressBar, ProgressStyle};
@@ -42,9 +43,44 @@ pub struct SimArgs {
     /// Also write every QP the SQP solves, in the `teleop qp` format, to FILE.
     #[arg(long, value_name = "FILE")]
     pub export_qps: Option<PathBuf>,
+    /// Where the simulated UR5 runs: `emulator` (a UR emulator on loopback, driven through
+    /// the UR client in wall time: the live code path) or `in-process` (simulated time,
+    /// deterministic and faster than real time).
+    #[arg(long, value_enum, default_value_t = ArmChoice::Emulator)]
+    pub arm: ArmChoice,
+    /// Controller software version the emulator reports (`--arm emulator`): 1.8 (CB2), 3.2
+    /// (CB3, real-time interface at 125 Hz) or 5.9 (e-Series, RTDE at 500 Hz).
+    #[arg(long, default_value = "5.9", value_name = "VERSION")]
+    pub ur_version: String,
     /// No progress bar.
     #[arg(long)]
     pub quiet: bool,
+}
+
+/// `--arm`: where the simulated UR5 runs.
+#[derive(clap::ValueEnum, Clone, Copy, Debug, PartialEq, Eq)]
+pub enum ArmChoice {
+    /// A UR emulator on loopback, through the UR client (wall time).
+    Emulator,
+    /// In this process (simulated time).
+    InProcess,
+}
+
+/// The simulated arm the arguments ask for, and how often per step it is checked.
+fn sim_arm(args: &SimArgs, ts: f64) -> Result<(SimArm, usize)> {
+    match args.arm {
+        ArmChoice::InProcess => Ok((SimArm::InProcess, SimOptions::default().checks_per_step)),
+        ArmChoice::Emulator => {
+            let version = ControllerVersion::parse(&args.ur_version)?;
+            version.generation()?;
+            if version.major == 1 && version.minor < 8 {
+                bail!("CB2 versions before 1.8 are not emulated (their real-time layout differs)");
+            }
+            // One check per state packet the client receives.
+            let checks = (ts * version.stream_hz()).round().max(1.0) as usize;
+            Ok((SimArm::Emulator(version), checks))
+        }
+    }
 }
 
 /// The scenario the arguments ask for.
@@ -87,12 +123,16 @@ pub fn run_cli(args: &SimArgs) -> Result<()> {
     if !(duration.is_finite() && duration > 0.0) {
         bail!("--duration must be a positive number of seconds");
     }
-    std::fs::create_dir_all(&args.out)
-        .with_context(|| format!("cannot create {}", args.out.display()))?;
-    let options = SimOptions {
+    let mut options = SimOptions {
         duration,
         ..Default::default()
     };
+    (options.arm, options.checks_per_step) = sim_arm(args, options.mpc.ts)?;
+    std::fs::create_dir_all(&args.out)
+        .with_context(|| format!("cannot create {}", args.out.display()))?;
+    if options.arm != SimArm::InProcess {
+        log::info!("the arm runs in a UR emulator on loopback: {duration:.0} s of wall time");
+    }
     let steps = (duration / options.mpc.ts).round() as u64;
     let bar = if args.quiet {
         ProgressBar::hidden()

@@ -113,6 +113,9 @@ pub struct RandomQpSpec {
     pub h_spread: f64,
     /// log10 of the spread of row norms (0 = rows of comparable size).
     pub row_spread: f64,
+    /// The last this many variables get a diagonal H (zero off-diagonal rows and columns),
+    /// as slack variables have.
+    pub diagonal_tail: usize,
 }
 
 fn normal(rng: &mut ChaCha8Rng) -> f64 {
@@ -143,6 +146,14 @@ pub fn random_qp(rng: &mut ChaCha8Rng, spec: &RandomQpSpec) -> (QpRecord, Vec<f6
             s *= d[i] * d[j];
             h[i * n + j] = s;
             h[j * n + i] = s;
+        }
+    }
+    for i in n - spec.diagonal_tail.min(n)..n {
+        for j in 0..n {
+            if j != i {
+                h[i * n + j] = 0.0;
+                h[j * n + i] = 0.0;
+            }
         }
     }
     let x: Vec<f64> = (0..n).map(|_| normal(rng)).collect();

@@ -217,3 +217,86 @@ fn sqp_converges_to_a_kkt_point_and_five_steps_land_close() {
     assert!(checked >= 8);
     println!("worst five-step gap {worst_gap:.2e} rad/s²");
 }
+
+/// The line search's merit and the QP model describe the same problem: at closed-loop
+/// samples of the case study, the gradient of the QP (in the plan change) equals the
+/// central difference of the merit along every input, wherever no soft constraint is near
+/// its bound (there the merit's penalty has a kink the QP models with its slacks).
+#[test]
+fn qp_gradient_is_the_merit_gradient() {
+    use teleop_core::mpc::merit::merit;
+    let scenario = PaperScenario::new();
+    let cfg = MpcConfig::paper();
+    let arm = teleop_core::kinematics::Arm::ur5();
+    let mut plant = SimulatedUr5::new(PlantConfig::default(), start_joints());
+    let mut live = Box::new(Mpc::new(cfg.clone()).unwrap());
+    let mut predictor = LinearExtrapolation::default();
+    let mut forecast = [scenario.pose(0.0); MAX_HORIZON];
+    let (ts, n) = (cfg.ts, cfg.horizon);
+    let mut checked = 0;
+    for step in 0..300 {
+        let t = step as f64 * ts;
+        let state = RobotState {
+            theta: plant.q(),
+            theta_dot: plant.qd(),
+        };
+        predictor.observe(t, &scenario.pose(t));
+        predictor.forecast(ts, &mut forecast[..n]);
+        if step % 30 == 15 {
+            // The plan the next sample linearizes at: the current one shifted by a node.
+            let mut plan: Vec<_> = live.plan()[1..].to_vec();
+            plan.push(live.plan()[n - 1]);
+            let mut probe = live.clone();
+            probe.set_sqp_limits(1, 1e-12);
+            let mut g = Vec::new();
+            let mut slack_free = true;
+            probe.step_observed(&state, &forecast[..n], &mut |solver| {
+                g = solver.problem().g[..6 * n].to_vec();
+                // Only rows far from their bound: the penalty is then locally zero.
+                let p = solver.problem();
+                slack_free = (0..p.m()).all(|r| {
+                    let lo = p.lb_a[r];
+                    let hi = p.ub_a[r];
+                    // Rows read a·Δ (+ slack) against bounds given relative to the plan's
+                    // values: a margin of 1e-3 either side.
+                    lo < -1e-3 && hi > 1e-3
+                });
+            });
+            if slack_free {
+                let value = |plan: &[teleop_core::types::Joints]| {
+                    merit(
+                        &cfg,
+                        &arm,
+                        &state.theta,
+                        &state.theta_dot,
+                        &forecast[..n],
+                        plan,
+                    )
+                };
+                let h = 1e-6;
+                let mut worst = 0.0f64;
+                for v in 0..6 * n {
+                    let (k, i) = (v / 6, v % 6);
+                    let mut up = plan.clone();
+                    let mut down = plan.clone();
+                    up[k][i] += h;
+                    down[k][i] -= h;
+                    let fd = (value(&up) - value(&down)) / (2.0 * h);
+                    worst = worst.max((fd - g[v]).abs() / (1.0 + g[v].abs()));
+                }
+                println!(
+                    "t = {t:4.1}: merit gradient vs QP gradient, worst relative gap {worst:.1e}"
+                );
+                assert!(worst < 1e-6, "t = {t}: gap {worst}");
+                checked += 1;
+            }
+        }
+        let report = live.step(&state, &forecast[..n]);
+        plant.speedj(report.speed_command, cfg.accel_limit);
+        plant.advance(ts);
+    }
+    assert!(
+        checked >= 3,
+        "only {checked} samples were free of active constraints"
+    );
+}

@@ -92,6 +92,7 @@ fn random_infeasible_qps_are_reported_infeasible() {
                     redundant: 0,
                     h_spread: 0.0,
                     row_spread: 0.0,
+                    diagonal_tail: 0,
                 },
             );
             let k = rng.random_range(1..=m.min(n + 3));
@@ -143,6 +144,7 @@ fn iteration_cap_returns_the_status_and_the_last_iterate() {
                 redundant: 0,
                 h_spread: 0.0,
                 row_spread: 0.0,
+                diagonal_tail: 0,
             },
         );
         let mut solver = boxed_solver();
@@ -190,6 +192,7 @@ fn warm_start_from_the_optimal_working_set_takes_at_most_one_iteration() {
                     redundant: 0,
                     h_spread: 0.0,
                     row_spread: 0.0,
+                    diagonal_tail: 0,
                 },
             );
             rec.load_into(solver.problem_mut()).unwrap();
@@ -347,6 +350,7 @@ fn run_hard(seed: u64, h_spread: f64, row_spread: f64) {
                 redundant: 2,
                 h_spread,
                 row_spread,
+                diagonal_tail: 0,
             };
             let (rec, x_star) = random_qp(&mut rng, &spec);
             rec.load_into(solver.problem_mut()).unwrap();
@@ -397,6 +401,7 @@ fn solves_are_deterministic_and_reset_clears_in_place() {
             redundant: 3,
             h_spread: 1.0,
             row_spread: 1.0,
+            diagonal_tail: 0,
         };
         let (rec, _) = random_qp(&mut rng, &spec);
         let mut a = boxed_solver();

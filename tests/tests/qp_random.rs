@@ -1,7 +1,7 @@
 //! Cross-check of the core QP solver against Clarabel on 2000 random strictly convex QPs
 //! (n ≤ 80, m ≤ 300; bounds, one- and two-sided rows, equalities; active sets from empty
 //! to full, with weakly active and linearly dependent active constraints), and against
-//! the optimum known by construction.
+//! the optimum known by construction; 500 more with H diagonal outside a leading block.
 #![allow(clippy::needless_range_loop)] // index loops mirror the maths
 
 use rand::{Rng, SeedableRng};
@@ -21,7 +21,7 @@ struct Worst {
     clarabel_failures: usize,
 }
 
-fn run_batch(seed: u64, cases: usize, degenerate: bool) -> Worst {
+fn run_batch(seed: u64, cases: usize, degenerate: bool, diagonal_tail: bool) -> Worst {
     with_large_stack(move || {
         let mut rng = ChaCha8Rng::seed_from_u64(seed);
         let mut solver = boxed_solver();
@@ -48,6 +48,11 @@ fn run_batch(seed: u64, cases: usize, degenerate: bool) -> Worst {
                 redundant,
                 h_spread: 0.0,
                 row_spread: 0.0,
+                diagonal_tail: if diagonal_tail {
+                    rng.random_range(0..=n)
+                } else {
+                    0
+                },
             };
             let (rec, x_star) = random_qp(&mut rng, &spec);
             rec.load_into(solver.problem_mut()).unwrap();
@@ -96,7 +101,9 @@ fn run_batch(seed: u64, cases: usize, degenerate: bool) -> Worst {
             worst.kkt = worst.kkt.max(kkt.max());
             worst.iterations = worst.iterations.max(solver.iterations());
         }
-        println!("{cases} QPs (degenerate: {degenerate}): worst {worst:?}");
+        println!(
+            "{cases} QPs (degenerate: {degenerate}, diagonal tail: {diagonal_tail}): worst {worst:?}"
+        );
         assert!(
             worst.clarabel_failures * 200 <= cases,
             "Clarabel failed too often: {worst:?}"
@@ -107,10 +114,17 @@ fn run_batch(seed: u64, cases: usize, degenerate: bool) -> Worst {
 
 #[test]
 fn thousand_random_qps_match_clarabel() {
-    run_batch(11, 1000, false);
+    run_batch(11, 1000, false, false);
 }
 
 #[test]
 fn thousand_degenerate_random_qps_match_clarabel() {
-    run_batch(12, 1000, true);
+    run_batch(12, 1000, true, false);
+}
+
+/// H diagonal outside a leading block (as with the MPC's slacks): the factorization takes
+/// the diagonal part as such.
+#[test]
+fn random_qps_with_a_diagonal_tail_match_clarabel() {
+    run_batch(13, 500, false, true);
 }

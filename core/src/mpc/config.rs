@@ -62,6 +62,9 @@ pub struct MpcConfig {
     /// Early exit when the largest change of any planned acceleration is below this
     /// (rad/s²).
     pub sqp_tolerance: f64,
+    /// Line search of each SQP step: when the full step does not lower the exact-penalty
+    /// merit, it is halved up to this many times (0: always take full steps).
+    pub max_step_halvings: u32,
     /// QP solver settings (its iteration cap bounds the time per SQP step).
     pub qp: Settings,
 }
@@ -102,6 +105,7 @@ impl MpcConfig {
             slack_l2: 1.0,
             sqp_iterations: 5,
             sqp_tolerance: 1e-3,
+            max_step_halvings: 4,
             qp: Settings::DEFAULT,
         }
     }

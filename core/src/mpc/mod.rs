@@ -20,13 +20,18 @@
 //! optimum meets them exactly; otherwise it violates them as little as the penalty allows.
 //! One slack per group and node (rather than per row) keeps the QP at 8N variables.
 //!
-//! **Iteration.** Up to `sqp_iterations` full Gauss–Newton steps per sample, each a QP
-//! solved by the in-house dual active-set solver; the plan is warm-started by shifting the
-//! previous one by a node, and the QP by shifting its previous working set likewise (and by
-//! the last SQP step's set within a sample). The loop exits early when the step is below
-//! `sqp_tolerance`. No inverse kinematics anywhere: the optimizer works on joint angles.
+//! **Iteration.** Up to `sqp_iterations` Gauss–Newton steps per sample, each a QP solved by
+//! the in-house dual active-set solver; the plan is warm-started by shifting the previous
+//! one by a node, and the QP by shifting its previous working set likewise (and by the last
+//! SQP step's set within a sample). A step is taken whole when it lowers the exact-penalty
+//! merit of the nonlinear problem ([`merit`]), else halved until it does (at most
+//! `max_step_halvings` times): full Gauss–Newton steps can otherwise cycle between two
+//! plans when the reference pulls the arm hard against a curved constraint. The loop exits
+//! early when the QP's step is below `sqp_tolerance`. No inverse kinematics anywhere: the
+//! optimizer works on joint angles.
 
 pub mod config;
+pub mod merit;
 
 pub use config::{ConfigError, Forecast, MpcConfig, MAX_HORIZON};
 
@@ -117,8 +122,10 @@ pub struct StepReport {
     pub qp_iterations_max: u32,
     /// Largest slack of the final QP (constraint units: rad, rad/s, m or δ).
     pub max_slack: f64,
-    /// Largest planned-acceleration change in the last SQP step (rad/s²).
+    /// Largest planned-acceleration change the last QP proposed (rad/s²).
     pub last_step: f64,
+    /// Fraction of the last QP's step the line search took (1 = the full step).
+    pub step_fraction: f64,
 }
 
 /// Per-node linearization: quantities at the node's predicted angles.
@@ -286,12 +293,21 @@ impl Mpc {
             qp_iterations_max: 0,
             max_slack: 0.0,
             last_step: f64::INFINITY,
+            step_fraction: 1.0,
         };
         if !finite_state || !finite_forecast {
             report.status = MpcStatus::InvalidInput;
             self.finish(state, &mut report);
             return report;
         }
+        let mut current_merit = merit::merit(
+            &self.config,
+            &self.arm,
+            &state.theta,
+            &state.theta_dot,
+            &forecast[..n],
+            &self.plan[..n],
+        );
         for _ in 0..self.config.sqp_iterations {
             self.build_qp(state, &forecast[..n]);
             let warm = self.working_set.clone();
@@ -315,7 +331,10 @@ impl Mpc {
                     break;
                 }
             }
-            let step = self.apply_step();
+            let (alpha, trial_merit) = self.line_search(state, &forecast[..n], current_merit);
+            current_merit = trial_merit;
+            let step = self.apply_step(alpha);
+            report.step_fraction = alpha;
             self.working_set = self.solver.working_set().clone();
             report.last_step = step;
             if step < self.config.sqp_tolerance && report.status == MpcStatus::SqpIterationLimit {
@@ -335,22 +354,58 @@ impl Mpc {
         report.speed_command = state.theta_dot + self.plan[0] * self.config.ts;
     }
 
-    /// Adds the QP solution to the plan; returns the largest input change (rad/s²).
-    fn apply_step(&mut self) -> f64 {
-        let n = self.config.horizon;
+    /// The plan moved by `alpha` times the QP's step, into `out` (within the input bound).
+    fn trial_plan(&self, alpha: f64, out: &mut [Joints; MAX_HORIZON]) {
         let x = self.solver.x();
         let limit = self.config.accel_limit;
-        let mut largest = 0.0f64;
-        for k in 0..n {
+        for k in 0..self.config.horizon {
             for i in 0..NUM_JOINTS {
-                let delta = x[k * NUM_JOINTS + i];
-                largest = largest.max(libm::fabs(delta));
-                self.plan[k][i] = (self.plan[k][i] + delta).clamp(-limit, limit);
+                let delta = alpha * x[k * NUM_JOINTS + i];
+                out[k][i] = (self.plan[k][i] + delta).clamp(-limit, limit);
             }
         }
+    }
+
+    /// The step fraction to take (1, ½, ¼ …): the first whose plan has a lower merit than
+    /// `current`, or the smallest tried. Returns it with the merit of its plan.
+    fn line_search(&self, state: &RobotState, forecast: &[Pose], current: f64) -> (f64, f64) {
+        let n = self.config.horizon;
+        let mut trial = [Joints::zeros(); MAX_HORIZON];
+        let mut alpha = 1.0;
+        let mut halvings = 0;
+        loop {
+            self.trial_plan(alpha, &mut trial);
+            let value = merit::merit(
+                &self.config,
+                &self.arm,
+                &state.theta,
+                &state.theta_dot,
+                forecast,
+                &trial[..n],
+            );
+            if value < current || halvings >= self.config.max_step_halvings {
+                return (alpha, value);
+            }
+            alpha *= 0.5;
+            halvings += 1;
+        }
+    }
+
+    /// Moves the plan by `alpha` times the QP's step and the slacks likewise towards the
+    /// QP's; returns the largest input change of the full step (rad/s²).
+    fn apply_step(&mut self, alpha: f64) -> f64 {
+        let n = self.config.horizon;
+        let mut moved = [Joints::zeros(); MAX_HORIZON];
+        self.trial_plan(alpha, &mut moved);
+        self.plan[..n].copy_from_slice(&moved[..n]);
+        let x = self.solver.x();
+        let largest = x[..NUM_JOINTS * n]
+            .iter()
+            .fold(0.0f64, |m, v| m.max(libm::fabs(*v)));
         let slack0 = NUM_JOINTS * n;
         for s in 0..SLACKS_PER_NODE * n {
-            self.slacks[s] = x[slack0 + s].max(0.0);
+            let target = x[slack0 + s].max(0.0);
+            self.slacks[s] += alpha * (target - self.slacks[s]);
         }
         largest
     }

@@ -57,6 +57,21 @@ fn two_rows<const N: usize>(
     (&mut lo[i], &mut hi[0])
 }
 
+/// The size d of the leading block of the n×n `h` outside which H is diagonal: every
+/// variable from d on has zero off-diagonal entries in its row and column.
+fn leading_dense_block<const N: usize>(h: &[[f64; N]; N], n: usize) -> usize {
+    let mut d = n;
+    while d > 0 {
+        let i = d - 1;
+        let coupled = (0..n).any(|j| j != i && (h[i][j] != 0.0 || h[j][i] != 0.0));
+        if coupled {
+            break;
+        }
+        d -= 1;
+    }
+    d
+}
+
 impl<const N: usize> Factor<N> {
     /// Zeroed storage (large for big N: build in place, see `QpSolver::reset`).
     pub const fn new() -> Self {
@@ -71,18 +86,27 @@ impl<const N: usize> Factor<N> {
 
     /// Factorizes the symmetric part of the leading n×n block of `h` and sets J = L⁻ᵀ,
     /// q = 0. Fails when H is not (numerically) positive definite or not finite.
+    ///
+    /// Trailing variables whose rows and columns of H are zero off the diagonal (the
+    /// slacks of a soft-constrained problem, say) are factorized as the diagonal they are:
+    /// their rows of L and L⁻¹ are single entries, and the dense work is on the leading
+    /// block only.
     pub fn factorize(&mut self, h: &[[f64; N]; N], n: usize) -> Result<(), ()> {
         self.n = n;
         self.q = 0;
+        let dense = leading_dense_block(h, n);
         // Cholesky into `r` (lower triangle, row-major), reading (H + Hᵀ)/2.
         let l = &mut self.r;
         for i in 0..n {
-            for j in 0..i {
+            // Columns of L that row i can have: all before it, or none on the diagonal part.
+            let left = if i < dense { i } else { 0 };
+            l[i][left..i].fill(0.0);
+            for j in 0..left {
                 let hij = 0.5 * (h[i][j] + h[j][i]);
                 let s = hij - dot(&l[i][..j], &l[j][..j]);
                 l[i][j] = s / l[j][j];
             }
-            let s = h[i][i] - dot(&l[i][..i], &l[i][..i]);
+            let s = h[i][i] - dot(&l[i][..left], &l[i][..left]);
             if !(s.is_finite() && s > 0.0 && s > 1e-14 * libm::fabs(h[i][i])) {
                 return Err(());
             }
@@ -93,7 +117,7 @@ impl<const N: usize> Factor<N> {
             let jt = &mut self.jt;
             jt[i][..n].fill(0.0);
             jt[i][i] = 1.0;
-            for k in 0..i {
+            for k in 0..if i < dense { i } else { 0 } {
                 let lik = self.r[i][k];
                 if lik != 0.0 {
                     let (rk, ri) = two_rows(jt, k, i);

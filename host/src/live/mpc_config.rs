@@ -82,6 +82,7 @@ pub fn mpc_config(c: &LiveConfig) -> Result<MpcConfig, ConfigError> {
         slack_l2: c.solver.slack_l2,
         sqp_iterations: c.control.sqp_iterations,
         sqp_tolerance: c.solver.sqp_tolerance,
+        max_step_halvings: MpcConfig::paper().max_step_halvings,
         qp: Settings {
             max_iterations: c.solver.qp_max_iterations,
             ..Settings::DEFAULT

@@ -1,0 +1,75 @@
+//! The exact-penalty merit function of the MPC's nonlinear program, which the SQP's line
+//! search decreases: the cost the QPs model (pose error, joint speeds, accelerations) plus,
+//! per node, the L1 + L2 penalty of the largest violation of each soft-constraint group
+//! (joint speeds and limits; table, case and manipulability), exactly as the QP's slacks
+//! are charged. Evaluated on the nonlinear kinematics, never on a linearization.
+
+use super::config::MpcConfig;
+use crate::forecast::Pose;
+use crate::kinematics::quaternion::align_sign;
+use crate::kinematics::{ur_manipulability, Arm};
+use crate::types::{Joints, NUM_JOINTS};
+
+/// Merit of the acceleration plan `plan` (rad/s², node 0 first; `cfg.horizon` entries)
+/// from the joint angles `theta` (rad) and speeds `theta_dot` (rad/s) towards `forecast`
+/// (the hand reference at nodes 1..=N).
+pub fn merit(
+    cfg: &MpcConfig,
+    arm: &Arm,
+    theta: &Joints,
+    theta_dot: &Joints,
+    forecast: &[Pose],
+    plan: &[Joints],
+) -> f64 {
+    let ts = cfg.ts;
+    let penalty = |v: f64| {
+        let v = v.max(0.0);
+        cfg.slack_l1 * v + 0.5 * cfg.slack_l2 * v * v
+    };
+    let mut theta = *theta;
+    let mut theta_dot = *theta_dot;
+    let mut total = 0.0;
+    for (u, reference) in plan.iter().zip(forecast) {
+        theta += theta_dot * ts + u * (0.5 * ts * ts);
+        theta_dot += u * ts;
+        total += 0.5
+            * (cfg.weight_speed * theta_dot.norm_squared() + cfg.weight_accel * u.norm_squared());
+
+        let frames = arm.frames(&theta);
+        let p = frames.ee_position();
+        let q = align_sign(&frames.ee_quaternion(), &reference.orientation);
+        for a in 0..3 {
+            total += 0.5 * cfg.weight_pose[a] * (p[a] - reference.position[a]).powi(2);
+        }
+        for a in 0..4 {
+            total += 0.5 * cfg.weight_pose[3 + a] * (q[a] - reference.orientation[a]).powi(2);
+        }
+
+        let mut joint_violation = 0.0f64;
+        for i in 0..NUM_JOINTS {
+            joint_violation = joint_violation
+                .max(libm::fabs(theta_dot[i]) - cfg.speed_limit)
+                .max(theta[i] - cfg.joint_upper[i])
+                .max(cfg.joint_lower[i] - theta[i]);
+        }
+        let mut cartesian_violation = 0.0f64;
+        for plane in cfg.planes.iter() {
+            for point in cfg.type1_points.iter() {
+                let margin = plane.margin(&point.position(&frames)) - point.radius;
+                cartesian_violation = cartesian_violation.max(-margin);
+            }
+        }
+        for ellipsoid in cfg.ellipsoids.iter() {
+            for point in cfg.type2_points.iter() {
+                let delta = ellipsoid.delta(&point.position(&frames));
+                cartesian_violation = cartesian_violation.max(1.0 - delta);
+            }
+        }
+        if cfg.min_manipulability > 0.0 {
+            let det = libm::fabs(ur_manipulability(&cfg.dh, &frames).det);
+            cartesian_violation = cartesian_violation.max(cfg.min_manipulability - det);
+        }
+        total += penalty(joint_violation) + penalty(cartesian_violation);
+    }
+    total
+}

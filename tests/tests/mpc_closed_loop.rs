@@ -275,14 +275,14 @@ fn qp_gradient_is_the_merit_gradient() {
                 };
                 let h = 1e-6;
                 let mut worst = 0.0f64;
-                for v in 0..6 * n {
+                for (v, gv) in g.iter().enumerate() {
                     let (k, i) = (v / 6, v % 6);
                     let mut up = plan.clone();
                     let mut down = plan.clone();
                     up[k][i] += h;
                     down[k][i] -= h;
                     let fd = (value(&up) - value(&down)) / (2.0 * h);
-                    worst = worst.max((fd - g[v]).abs() / (1.0 + g[v].abs()));
+                    worst = worst.max((fd - gv).abs() / (1.0 + gv.abs()));
                 }
                 println!(
                     "t = {t:4.1}: merit gradient vs QP gradient, worst relative gap {worst:.1e}"

@@ -1,6 +1,6 @@
 //! The core QP solver on constructed cases: infeasibility, the iteration cap, warm starts
 //! from the optimal working set, empty problems, capacity limits, ill-conditioned H,
-//! badly scaled rows and linearly dependent equalities.
+//! badly scaled rows and linearly dependent equalities; the certified distance bound.
 #![allow(clippy::needless_range_loop)] // index loops mirror the maths
 
 use rand::{Rng, SeedableRng};
@@ -422,4 +422,108 @@ fn solves_are_deterministic_and_reset_clears_in_place() {
         assert_eq!(a.solve(&Settings::default(), None), Status::Optimal);
         assert_eq!(bits(a.x()), bits(b.x()));
     });
+}
+
+/// `distance_bound` is a true bound: after a solve, perturb the gradient (the constraints,
+/// hence the feasibility of the old optimum, unchanged), and the bound from the old
+/// optimum and multipliers with H's exact smallest eigenvalue covers the distance to the
+/// new optimum, and shrinks with the perturbation.
+#[test]
+fn distance_bound_covers_the_distance_to_the_new_optimum() {
+    with_large_stack(|| {
+        let mut rng = ChaCha8Rng::seed_from_u64(21);
+        let mut solver = boxed_solver();
+        let settings = Settings::default();
+        let mut certified = 0;
+        for case in 0..300 {
+            let n = rng.random_range(2..=40usize);
+            let m = rng.random_range(0..=60usize);
+            let spec = RandomQpSpec {
+                n,
+                m,
+                active: rng.random_range(0..=n),
+                weak: 0.0,
+                redundant: 0,
+                h_spread: 0.0,
+                row_spread: 0.0,
+                diagonal_tail: 0,
+            };
+            let (rec, _) = random_qp(&mut rng, &spec);
+            let modulus = smallest_eigenvalue_from_below(&rec.h, n);
+            rec.load_into(solver.problem_mut()).unwrap();
+            assert_eq!(solver.solve(&settings, None), Status::Optimal);
+            let x0 = solver.x().to_vec();
+            let scale = 10f64.powf(rng.random_range(-8.0..-1.0));
+            let mut perturbed = rec.clone();
+            for g in perturbed.g.iter_mut() {
+                *g += scale * rng.random_range(-1.0..1.0);
+            }
+            perturbed.load_into(solver.problem_mut()).unwrap();
+            let Some(bound) = solver.distance_bound(&x0, modulus, &settings) else {
+                panic!("case {case}: the old optimum is feasible, a bound must exist");
+            };
+            // The bound is computed from the old multipliers: solve afterwards.
+            assert_eq!(solver.solve(&settings, None), Status::Optimal);
+            let distance = solver
+                .x()
+                .iter()
+                .zip(&x0)
+                .map(|(a, b)| (a - b) * (a - b))
+                .sum::<f64>()
+                .sqrt();
+            assert!(
+                bound >= distance * (1.0 - 1e-9) - 1e-12,
+                "case {case}: bound {bound:e} < distance {distance:e}"
+            );
+            if scale < 1e-6 {
+                assert!(
+                    bound < 1e-3,
+                    "case {case}: bound {bound:e} at scale {scale:e}"
+                );
+            }
+            certified += 1;
+        }
+        assert_eq!(certified, 300);
+    });
+}
+
+/// A lower bound on the smallest eigenvalue of the symmetric positive definite n×n `h`
+/// (row-major), within 1e-9 relative: bisection on the positive definiteness of H − tI.
+fn smallest_eigenvalue_from_below(h: &[f64], n: usize) -> f64 {
+    let positive_definite = |t: f64| {
+        let mut l = vec![0.0; n * n];
+        for i in 0..n {
+            for j in 0..=i {
+                let mut s = h[i * n + j] - if i == j { t } else { 0.0 };
+                for k in 0..j {
+                    s -= l[i * n + k] * l[j * n + k];
+                }
+                if i == j {
+                    if s <= 0.0 {
+                        return false;
+                    }
+                    l[i * n + i] = s.sqrt();
+                } else {
+                    l[i * n + j] = s / l[j * n + j];
+                }
+            }
+        }
+        true
+    };
+    let (mut lo, mut hi) = (
+        0.0,
+        (0..n).map(|i| h[i * n + i]).fold(f64::INFINITY, f64::min),
+    );
+    for _ in 0..100 {
+        let mid = 0.5 * (lo + hi);
+        if positive_definite(mid) {
+            lo = mid;
+        } else {
+            hi = mid;
+        }
+        if hi - lo <= 1e-9 * hi {
+            break;
+        }
+    }
+    lo
 }

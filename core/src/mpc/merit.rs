@@ -39,10 +39,12 @@ pub fn merit(
         let p = frames.ee_position();
         let q = align_sign(&frames.ee_quaternion(), &reference.orientation);
         for a in 0..3 {
-            total += 0.5 * cfg.weight_pose[a] * (p[a] - reference.position[a]).powi(2);
+            let e = p[a] - reference.position[a];
+            total += 0.5 * cfg.weight_pose[a] * e * e;
         }
         for a in 0..4 {
-            total += 0.5 * cfg.weight_pose[3 + a] * (q[a] - reference.orientation[a]).powi(2);
+            let e = q[a] - reference.orientation[a];
+            total += 0.5 * cfg.weight_pose[3 + a] * e * e;
         }
 
         let mut joint_violation = 0.0f64;

@@ -27,7 +27,9 @@
 //! merit of the nonlinear problem ([`merit`]), else halved until it does (at most
 //! `max_step_halvings` times): full Gauss–Newton steps can otherwise cycle between two
 //! plans when the reference pulls the arm hard against a curved constraint. The loop exits
-//! early when the QP's step is below `sqp_tolerance`. No inverse kinematics anywhere: the
+//! early when the QP's step is below `sqp_tolerance`, or when the next QP's step is
+//! certified below it from the last multipliers without solving that QP
+//! ([`QpSolver::distance_bound`]). No inverse kinematics anywhere: the
 //! optimizer works on joint angles.
 
 pub mod config;
@@ -194,7 +196,9 @@ impl Mpc {
         &self.plan[..self.config.horizon]
     }
 
-    /// The QP solver with the last QP it solved (for inspection and export).
+    /// The QP solver with its last solution (for inspection). Its problem storage may
+    /// already hold the next linearization (see the early exit in the module docs); to see
+    /// each QP with its solution, use [`Mpc::step_observed`].
     pub fn solver(&self) -> &MpcQpSolver {
         &self.solver
     }
@@ -308,8 +312,13 @@ impl Mpc {
             &forecast[..n],
             &self.plan[..n],
         );
-        for _ in 0..self.config.sqp_iterations {
-            self.build_qp(state, &forecast[..n]);
+        let iterations = self.config.sqp_iterations;
+        let mut built = false;
+        for iteration in 0..iterations {
+            if !built {
+                self.build_qp(state, &forecast[..n]);
+            }
+            built = false;
             let warm = self.working_set.clone();
             let qp_status = self.solver.solve(&self.config.qp, Some(&warm));
             on_qp(&self.solver);
@@ -337,9 +346,25 @@ impl Mpc {
             report.step_fraction = alpha;
             self.working_set = self.solver.working_set().clone();
             report.last_step = step;
-            if step < self.config.sqp_tolerance && report.status == MpcStatus::SqpIterationLimit {
+            if report.status != MpcStatus::SqpIterationLimit {
+                continue;
+            }
+            if step < self.config.sqp_tolerance {
                 report.status = MpcStatus::Converged;
                 break;
+            }
+            if iteration + 1 < iterations {
+                // Linearize at the new plan (the next QP needs it anyway) and skip that QP
+                // when its step is certified below the tolerance already.
+                self.build_qp(state, &forecast[..n]);
+                built = true;
+                if let Some(bound) = self.certified_next_step() {
+                    if bound < self.config.sqp_tolerance {
+                        report.last_step = bound;
+                        report.status = MpcStatus::Converged;
+                        break;
+                    }
+                }
             }
         }
         report.max_slack = self.slacks[..SLACKS_PER_NODE * n]
@@ -352,6 +377,21 @@ impl Mpc {
     fn finish(&self, state: &RobotState, report: &mut StepReport) {
         report.accel = self.plan[0];
         report.speed_command = state.theta_dot + self.plan[0] * self.config.ts;
+    }
+
+    /// A bound on the step the QP now in storage would take (its distance from "no change
+    /// of plan, slacks as they are"), certified by [`QpSolver::distance_bound`] with the
+    /// last QP's multipliers and H's smallest eigenvalue, at least min(w_u, slack L2): the
+    /// Hessian is w_u·I plus positive semidefinite terms on the inputs and the slack L2
+    /// weight on the slacks.
+    fn certified_next_step(&self) -> Option<f64> {
+        let n = self.config.horizon;
+        let nu = NUM_JOINTS * n;
+        let mut x0 = [0.0; QP_VARIABLES];
+        x0[nu..nu + SLACKS_PER_NODE * n].copy_from_slice(&self.slacks[..SLACKS_PER_NODE * n]);
+        let modulus = self.config.weight_accel.min(self.config.slack_l2);
+        self.solver
+            .distance_bound(&x0[..nu + SLACKS_PER_NODE * n], modulus, &self.config.qp)
     }
 
     /// The plan moved by `alpha` times the QP's step, into `out` (within the input bound).

@@ -22,6 +22,8 @@ pub(crate) struct Factor<const N: usize> {
     pub q: usize,
     /// Number of variables.
     pub n: usize,
+    /// Variables from this index on have a diagonal H (see [`Factor::factorize`]).
+    pub dense: usize,
     /// Scratch row for reflections.
     w: [f64; N],
 }
@@ -80,6 +82,7 @@ impl<const N: usize> Factor<N> {
             r: [[0.0; N]; N],
             q: 0,
             n: 0,
+            dense: 0,
             w: [0.0; N],
         }
     }
@@ -95,6 +98,7 @@ impl<const N: usize> Factor<N> {
         self.n = n;
         self.q = 0;
         let dense = leading_dense_block(h, n);
+        self.dense = dense;
         // Cholesky into `r` (lower triangle, row-major), reading (H + Hᵀ)/2.
         let l = &mut self.r;
         for i in 0..n {
@@ -137,6 +141,17 @@ impl<const N: usize> Factor<N> {
         let n = self.n;
         for k in 0..n {
             d[k] = dot(&self.jt[k][..n], &v[..n]);
+        }
+    }
+
+    /// d = Jᵀ v for a normal v that is zero outside the column ranges `support`.
+    pub fn transform_rows(&self, v: &[f64], support: &[core::ops::Range<usize>], d: &mut [f64]) {
+        for k in 0..self.n {
+            let jk = &self.jt[k];
+            d[k] = support
+                .iter()
+                .map(|r| dot(&jk[r.clone()], &v[r.clone()]))
+                .sum();
         }
     }
 

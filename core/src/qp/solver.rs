@@ -13,6 +13,66 @@ const AT_LOWER: i8 = 1;
 /// Per-constraint state: active at its upper side.
 const AT_UPPER: i8 = -1;
 
+/// Where a row of A can be nonzero: two column ranges `[a, b)` and `[c, d)` with
+/// a ≤ b ≤ c ≤ d, the zeros outside them exact. Found per solve by splitting the row's
+/// span at its longest run of zeros: a constraint on the first k nodes of a horizon plus
+/// one slack at the end costs its k nodes, not the whole row, in every product with A.
+#[derive(Clone, Copy, Debug, Default, PartialEq, Eq)]
+struct RowSupport {
+    first: (u16, u16),
+    second: (u16, u16),
+}
+
+impl RowSupport {
+    const EMPTY: RowSupport = RowSupport {
+        first: (0, 0),
+        second: (0, 0),
+    };
+
+    /// The support of `row`: its span, split before the last block of nonzeros when zeros
+    /// separate that block from the rest (the shape of a row over the first nodes of a
+    /// horizon plus a slack at the end). Three scans that stop at the first nonzero.
+    fn of(row: &[f64]) -> Self {
+        let Some(start) = row.iter().position(|v| *v != 0.0) else {
+            return Self::EMPTY;
+        };
+        let last = row.iter().rposition(|v| *v != 0.0).unwrap_or(start);
+        // The last block: back from `last` to the first zero, then on to the next nonzero.
+        let block = row[..last]
+            .iter()
+            .rposition(|v| *v == 0.0)
+            .map_or(start, |z| z + 1);
+        let before = row[..block].iter().rposition(|v| *v != 0.0);
+        let c = |j: usize| j as u16;
+        match before {
+            Some(b) if b >= start => RowSupport {
+                first: (c(start), c(b + 1)),
+                second: (c(block), c(last + 1)),
+            },
+            _ => RowSupport {
+                first: (c(start), c(last + 1)),
+                second: (c(last + 1), c(last + 1)),
+            },
+        }
+    }
+
+    /// Σ row[j]·v[j] over the support.
+    #[inline]
+    fn dot(&self, row: &[f64], v: &[f64]) -> f64 {
+        let (a, b) = (self.first.0 as usize, self.first.1 as usize);
+        let (c, d) = (self.second.0 as usize, self.second.1 as usize);
+        dot(&row[a..b], &v[a..b]) + dot(&row[c..d], &v[c..d])
+    }
+
+    /// The two column ranges.
+    fn ranges(&self) -> [core::ops::Range<usize>; 2] {
+        [
+            self.first.0 as usize..self.first.1 as usize,
+            self.second.0 as usize..self.second.1 as usize,
+        ]
+    }
+}
+
 /// A dense, strictly convex QP solver with capacity `N` variables and `M` rows.
 ///
 /// Owns the problem storage (fill it through [`QpSolver::problem_mut`]), the factorization
@@ -23,6 +83,8 @@ pub struct QpSolver<const N: usize, const M: usize> {
     factor: Factor<N>,
     /// Euclidean norm of each row of A (0 for an all-zero row, which is never selected).
     row_norm: [f64; M],
+    /// Where each row of A can be nonzero.
+    row_support: [RowSupport; M],
     row_state: [i8; M],
     bound_state: [i8; N],
     /// Active constraints in factor order, with their multipliers (of the scaled normal).
@@ -35,6 +97,8 @@ pub struct QpSolver<const N: usize, const M: usize> {
     y: [f64; N],
     lambda_bounds: [f64; N],
     lambda_rows: [f64; M],
+    /// (n, m) of the problem the multipliers belong to; (0, 0) when there are none.
+    lambda_dims: (usize, usize),
     working_set: WorkingSet<N>,
     status: Status,
     iterations: u32,
@@ -49,6 +113,7 @@ impl<const N: usize, const M: usize> QpSolver<N, M> {
             problem: QpProblem::new(),
             factor: Factor::new(),
             row_norm: [0.0; M],
+            row_support: [RowSupport::EMPTY; M],
             row_state: [INACTIVE; M],
             bound_state: [INACTIVE; N],
             active: [ActiveConstraint::LowerBound(0); N],
@@ -60,6 +125,7 @@ impl<const N: usize, const M: usize> QpSolver<N, M> {
             y: [0.0; N],
             lambda_bounds: [0.0; N],
             lambda_rows: [0.0; M],
+            lambda_dims: (0, 0),
             working_set: WorkingSet::new(),
             status: Status::Unsolved,
             iterations: 0,
@@ -72,11 +138,13 @@ impl<const N: usize, const M: usize> QpSolver<N, M> {
         self.factor.q = 0;
         self.factor.n = 0;
         self.row_norm.fill(0.0);
+        self.row_support.fill(RowSupport::EMPTY);
         self.row_state.fill(INACTIVE);
         self.bound_state.fill(INACTIVE);
         self.x.fill(0.0);
         self.lambda_bounds.fill(0.0);
         self.lambda_rows.fill(0.0);
+        self.lambda_dims = (0, 0);
         self.working_set.clear();
         self.status = Status::Unsolved;
         self.iterations = 0;
@@ -145,6 +213,11 @@ impl<const N: usize, const M: usize> QpSolver<N, M> {
         self.iterations = 0;
         self.status = self.run(settings, warm);
         self.extract();
+        self.lambda_dims = if self.status == Status::Optimal {
+            (self.problem.n(), self.problem.m())
+        } else {
+            (0, 0)
+        };
         self.status
     }
 
@@ -182,14 +255,7 @@ impl<const N: usize, const M: usize> QpSolver<N, M> {
             if self.x[..n].iter().all(|v| v.is_finite()) && self.most_violated(settings).is_none() {
                 return Status::Optimal;
             }
-            for &c in ws.as_slice() {
-                if self.factor.q >= n {
-                    break;
-                }
-                if self.warm_entry_usable(c) {
-                    self.force_add(c, settings);
-                }
-            }
+            self.install_warm_set(ws, settings);
         }
         self.solve_working_set();
         // A warm start may carry constraints whose multipliers now have the wrong sign:
@@ -311,7 +377,9 @@ impl<const N: usize, const M: usize> QpSolver<N, M> {
         for i in 0..m {
             let (lo, hi) = (p.lb_a[i], p.ub_a[i]);
             let row = &p.a[i][..n];
-            let norm = libm::sqrt(dot(row, row));
+            let support = RowSupport::of(row);
+            self.row_support[i] = support;
+            let norm = libm::sqrt(support.dot(row, row));
             if lo.is_nan() || hi.is_nan() || !norm.is_finite() {
                 return Err(Status::NumericalFailure);
             }
@@ -354,6 +422,54 @@ impl<const N: usize, const M: usize> QpSolver<N, M> {
                         ActiveConstraint::LowerRow(_) => p.lb_a[i].is_finite(),
                         _ => p.ub_a[i].is_finite(),
                     }
+            }
+        }
+    }
+
+    /// Installs the usable entries of a warm working set, cheapest first: bounds before
+    /// rows, since a bound's transformed normal Jᵀe_j is a column of the still triangular
+    /// L⁻¹ (one entry for a variable of H's diagonal tail, so its reflection touches two
+    /// rows of J), and among the other bounds the last variables first (their columns are
+    /// the shortest). Rows follow in the given order.
+    fn install_warm_set(&mut self, ws: &WorkingSet<N>, settings: &Settings) {
+        let n = self.problem.n();
+        let dense = self.factor.dense.min(n);
+        // The warm set's bound on each variable, if any (+1 lower, −1 upper).
+        let mut side = [INACTIVE; N];
+        for c in ws.as_slice() {
+            match *c {
+                ActiveConstraint::LowerBound(j) if (j as usize) < n => side[j as usize] = AT_LOWER,
+                ActiveConstraint::UpperBound(j) if (j as usize) < n => side[j as usize] = AT_UPPER,
+                _ => {}
+            }
+        }
+        let bound = |j: usize| match side[j] {
+            AT_LOWER => Some(ActiveConstraint::LowerBound(j as u16)),
+            AT_UPPER => Some(ActiveConstraint::UpperBound(j as u16)),
+            _ => None,
+        };
+        let order = (dense..n).chain((0..dense).rev());
+        for j in order {
+            if let Some(c) = bound(j) {
+                if self.factor.q >= n {
+                    return;
+                }
+                if self.warm_entry_usable(c) {
+                    self.force_add(c, settings);
+                }
+            }
+        }
+        for &c in ws.as_slice() {
+            if matches!(
+                c,
+                ActiveConstraint::LowerRow(_) | ActiveConstraint::UpperRow(_)
+            ) {
+                if self.factor.q >= n {
+                    return;
+                }
+                if self.warm_entry_usable(c) {
+                    self.force_add(c, settings);
+                }
             }
         }
     }
@@ -427,7 +543,11 @@ impl<const N: usize, const M: usize> QpSolver<N, M> {
             }
             ActiveConstraint::LowerRow(i) | ActiveConstraint::UpperRow(i) => {
                 let i = i as usize;
-                self.factor.transform_dense(&self.problem.a[i], &mut self.d);
+                self.factor.transform_rows(
+                    &self.problem.a[i],
+                    &self.row_support[i].ranges(),
+                    &mut self.d,
+                );
                 let mut scale = 1.0 / self.row_norm[i];
                 if matches!(c, ActiveConstraint::UpperRow(_)) {
                     scale = -scale;
@@ -437,6 +557,11 @@ impl<const N: usize, const M: usize> QpSolver<N, M> {
                 }
             }
         }
+    }
+
+    /// Row i of A times v, over the row's support.
+    fn row_times(&self, i: usize, v: &[f64]) -> f64 {
+        self.row_support[i].dot(&self.problem.a[i], v)
     }
 
     /// b_c of c in the scaled, oriented form n_cᵀx ≥ b_c.
@@ -522,7 +647,7 @@ impl<const N: usize, const M: usize> QpSolver<N, M> {
             if lo == f64::NEG_INFINITY && hi == f64::INFINITY {
                 continue;
             }
-            let v = dot(&p.a[i][..n], &self.x[..n]);
+            let v = self.row_times(i, &self.x[..n]);
             if v < lo {
                 consider(
                     ActiveConstraint::LowerRow(i as u16),
@@ -562,6 +687,71 @@ impl<const N: usize, const M: usize> QpSolver<N, M> {
             }
             self.working_set.push(c);
         }
+    }
+
+    /// A bound on the distance ‖x* − x₀‖₂ from the point `x0` (length n) to the optimum
+    /// x* of the problem now in storage, certified with the multipliers of the last solve
+    /// (of a problem of the same size, e.g. the previous SQP step's QP) and `modulus`, a
+    /// lower bound on the smallest eigenvalue of H. With r the Lagrangian gradient at x₀
+    /// and C = Σ λᵢ cᵢ(x₀) ≥ 0 the complementarity gap, strong convexity gives
+    /// ‖x* − x₀‖ ≤ (‖r‖ + √(‖r‖² + 2μC)) / μ. `None` when x₀ is infeasible (beyond the
+    /// primal tolerance), a multiplier sits on a side that no longer exists, or the sizes
+    /// changed. Costs one H·x₀ and one pass over A's nonzeros: far less than a solve, so a
+    /// caller can skip a solve whose step would be negligible.
+    pub fn distance_bound(&self, x0: &[f64], modulus: f64, settings: &Settings) -> Option<f64> {
+        let n = self.problem.n();
+        let m = self.problem.m();
+        if self.lambda_dims != (n, m)
+            || x0.len() < n
+            || modulus.partial_cmp(&0.0) != Some(core::cmp::Ordering::Greater)
+        {
+            return None;
+        }
+        let p = &self.problem;
+        let tol = settings.primal_tolerance;
+        let mut gap = 0.0;
+        // Distance of a value from a side, with the multiplier on it; None if infeasible.
+        let mut side = |value: f64, lo: f64, hi: f64, lambda: f64| -> Option<()> {
+            if value < lo - tol * (1.0 + libm::fabs(lo))
+                || value > hi + tol * (1.0 + libm::fabs(hi))
+            {
+                return None;
+            }
+            if lambda > 0.0 {
+                if !lo.is_finite() {
+                    return None;
+                }
+                gap += lambda * (value - lo).max(0.0);
+            } else if lambda < 0.0 {
+                if !hi.is_finite() {
+                    return None;
+                }
+                gap += -lambda * (hi - value).max(0.0);
+            }
+            Some(())
+        };
+        let mut r = [0.0f64; N];
+        for j in 0..n {
+            side(x0[j], p.lb[j], p.ub[j], self.lambda_bounds[j])?;
+            r[j] = dot(&p.h[j][..n], &x0[..n]) + p.g[j] - self.lambda_bounds[j];
+        }
+        for i in 0..m {
+            side(
+                self.row_times(i, x0),
+                p.lb_a[i],
+                p.ub_a[i],
+                self.lambda_rows[i],
+            )?;
+            let l = self.lambda_rows[i];
+            if l != 0.0 {
+                for range in self.row_support[i].ranges() {
+                    axpy(-l, &p.a[i][range.clone()], &mut r[range]);
+                }
+            }
+        }
+        let r_norm = libm::sqrt(dot(&r[..n], &r[..n]));
+        let bound = (r_norm + libm::sqrt(r_norm * r_norm + 2.0 * modulus * gap)) / modulus;
+        bound.is_finite().then_some(bound)
     }
 
     /// The KKT residuals at the last iterate (O(mn); call it when needed, not per solve).
@@ -621,5 +811,32 @@ impl<const N: usize, const M: usize> QpSolver<N, M> {
 impl<const N: usize, const M: usize> Default for QpSolver<N, M> {
     fn default() -> Self {
         Self::new()
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::RowSupport;
+
+    #[test]
+    fn row_support_splits_before_the_last_block() {
+        let row = [0.0, 1.0, 0.0, 2.0, 0.0, 0.0, 0.0, 3.0, 4.0, 0.0];
+        let s = RowSupport::of(&row);
+        assert_eq!(s.ranges(), [1..4, 7..9]);
+        let v = [1.0; 10];
+        assert_eq!(s.dot(&row, &v), 10.0);
+        let dense = [1.0, 2.0, 3.0];
+        assert_eq!(RowSupport::of(&dense).ranges(), [0..3, 3..3]);
+        assert_eq!(RowSupport::of(&[0.0; 4]).ranges(), [0..0, 0..0]);
+        // Every nonzero lies in the support, whatever the pattern.
+        for pattern in 0u32..(1 << 10) {
+            let row: [f64; 10] = core::array::from_fn(|j| f64::from((pattern >> j) & 1));
+            let s = RowSupport::of(&row);
+            let [a, b] = s.ranges();
+            for (j, v) in row.iter().enumerate() {
+                assert!(*v == 0.0 || a.contains(&j) || b.contains(&j), "{pattern:b}");
+            }
+            assert!(a.end <= b.start || b.is_empty());
+        }
     }
 }

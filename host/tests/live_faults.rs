@@ -1,6 +1,8 @@
-//! The live loop against the emulator over loopback, one test per fault. The controller
-//! here is a TEST STAND-IN (a proportional controller on joint positions), not the MPC:
-//! the tests check the loop's fault handling, not control quality.
+//! The live loop against the emulator over loopback, one test per fault. Most tests drive
+//! it with a TEST STAND-IN controller (a proportional law on joint positions) at a fast
+//! Ts, to check the loop's fault handling alone; the `mpc_` tests repeat the tracker loss,
+//! the connection drop and the protective stop with the real MPC at the paper's Ts,
+//! following a hand that sweeps around the start pose.
 
 use std::io::Write;
 use std::sync::atomic::Ordering;
@@ -10,11 +12,16 @@ use teleop_core::mpc::MpcConfig;
 use teleop_core::types::{Joints, Vec3};
 use teleop_host::emulator::{Emulator, EmulatorConfig};
 use teleop_host::live::config::LiveConfig;
+use teleop_host::live::forecast::LinearForecaster;
+use teleop_host::live::mpc_config::mpc_config;
+use teleop_host::live::mpc_controller::MpcController;
 use teleop_host::live::session_log::SessionLog;
+use teleop_host::live::Forecaster;
 use teleop_host::live::{
     ControlError, Controller, HandPose, HoldForecast, LiveLoop, LoopOptions, Operator, Phase,
     PoseSource, SpeedPlan,
 };
+use teleop_host::scenario::{start_joints, start_pose};
 use teleop_host::ur::client::{ClientConfig, ReconnectingClient};
 use teleop_host::ur::{ControllerVersion, RobotState};
 
@@ -35,21 +42,23 @@ impl Controller for PStandIn {
     }
 }
 
-/// A tracker that can be silenced: the hand sweeps a slow sine until `silent` is set.
-/// (silenced, last pose and its arrival time).
+/// A tracker that can be silenced: the hand follows `path` (time in s → pose) until
+/// `silent` is set. (silenced, last pose and its arrival time).
 type TrackerState = (bool, Option<(HandPose, Instant)>);
 
 #[derive(Clone)]
 struct MockTracker {
     inner: Arc<Mutex<TrackerState>>,
     t0: Instant,
+    path: fn(f64) -> HandPose,
 }
 
 impl MockTracker {
-    fn new() -> Self {
+    fn new(path: fn(f64) -> HandPose) -> Self {
         Self {
             inner: Arc::new(Mutex::new((false, None))),
             t0: Instant::now(),
+            path,
         }
     }
     fn silence(&self, s: bool) {
@@ -62,16 +71,28 @@ impl PoseSource for MockTracker {
         let mut g = self.inner.lock().unwrap();
         if !g.0 {
             let t = self.t0.elapsed().as_secs_f64();
-            let p = Vec3::new(0.4 * (t * 1.5).sin(), 0.2 * t.min(1.0), 0.0);
-            g.1 = Some((
-                HandPose {
-                    p,
-                    q: [1.0, 0.0, 0.0, 0.0],
-                },
-                Instant::now(),
-            ));
+            g.1 = Some(((self.path)(t), Instant::now()));
         }
         g.1
+    }
+}
+
+/// The stand-in's "pose": joint offsets, a slow sine on the first joint.
+fn joint_sweep(t: f64) -> HandPose {
+    HandPose {
+        p: Vec3::new(0.4 * (t * 1.5).sin(), 0.2 * t.min(1.0), 0.0),
+        q: [1.0, 0.0, 0.0, 0.0],
+    }
+}
+
+/// A hand in the robot base frame sweeping ±0.15 m sideways around the start pose, its
+/// orientation held.
+fn hand_sweep(t: f64) -> HandPose {
+    let start = start_pose();
+    let q = start.orientation;
+    HandPose {
+        p: start.position + Vec3::new(0.0, 0.15 * (t * 1.5).sin(), 0.05 * t.min(1.0)),
+        q: [q[0], q[1], q[2], q[3]],
     }
 }
 
@@ -92,22 +113,57 @@ impl Buf {
     }
 }
 
-type Loop = LiveLoop<PStandIn, MockTracker, HoldForecast, ReconnectingClient>;
-
-struct Rig {
+struct Rig<C: Controller, F: Forecaster> {
     emu: Emulator,
-    lp: Loop,
+    lp: LiveLoop<C, MockTracker, F, ReconnectingClient>,
     tracker: MockTracker,
     op: Arc<Operator>,
     log: Buf,
+    ts: f64,
     max_speed_seen: f64,
 }
 
-fn rig(version: (u32, u32), ts: f64) -> Rig {
+/// The emulator of controller `version` and a loop at `ts` with the stand-in.
+fn rig(version: (u32, u32), ts: f64) -> Rig<PStandIn, HoldForecast> {
+    let mut config = LiveConfig::default();
+    config.control.ts = ts;
+    config.watchdog.speedj_hold = 3.0 * ts;
+    let stand_in = PStandIn {
+        q_ref: EmulatorConfig::default().q0,
+    };
+    rig_with(version, config, stand_in, joint_sweep, HoldForecast, None)
+}
+
+/// The emulator of controller `version` (arm at the start pose) and the live loop with the
+/// MPC of the default (paper) configuration, following [`hand_sweep`].
+fn mpc_rig(version: (u32, u32)) -> Rig<MpcController, LinearForecaster> {
+    let config = LiveConfig::default();
+    let mpc = MpcController::new(mpc_config(&config).unwrap()).unwrap();
+    let q0 = Some(start_joints());
+    rig_with(
+        version,
+        config,
+        mpc,
+        hand_sweep,
+        LinearForecaster::new(),
+        q0,
+    )
+}
+
+fn rig_with<C: Controller, F: Forecaster>(
+    version: (u32, u32),
+    config: LiveConfig,
+    controller: C,
+    path: fn(f64) -> HandPose,
+    forecaster: F,
+    q0: Option<Joints>,
+) -> Rig<C, F> {
+    let defaults = EmulatorConfig::default();
     let emu = Emulator::start(EmulatorConfig {
         version: ControllerVersion::new(version.0, version.1),
         ephemeral: true,
-        ..EmulatorConfig::default()
+        q0: q0.unwrap_or(defaults.q0),
+        ..defaults
     })
     .unwrap();
     let p = emu.ports();
@@ -117,20 +173,16 @@ fn rig(version: (u32, u32), ts: f64) -> Rig {
         rtde_port: p.rtde.unwrap_or(1),
         ..ClientConfig::new("127.0.0.1")
     });
-    let mut config = LiveConfig::default();
-    config.control.ts = ts;
-    config.watchdog.speedj_hold = 3.0 * ts;
     config.validate().unwrap();
-    let tracker = MockTracker::new();
+    let ts = config.control.ts;
+    let tracker = MockTracker::new(path);
     let op = Arc::new(Operator::default());
     let log = Buf::default();
     let lp = LiveLoop::new(
         config,
-        PStandIn {
-            q_ref: EmulatorConfig::default().q0,
-        },
+        controller,
         tracker.clone(),
-        HoldForecast,
+        forecaster,
         client,
         LoopOptions {
             operator: op.clone(),
@@ -144,14 +196,15 @@ fn rig(version: (u32, u32), ts: f64) -> Rig {
         tracker,
         op,
         log,
+        ts,
         max_speed_seen: 0.0,
     }
 }
 
-impl Rig {
-    /// Runs the loop in real time for `secs`.
+impl<C: Controller, F: Forecaster> Rig<C, F> {
+    /// Runs the loop in real time (a step every Ts) for `secs`.
     fn run(&mut self, secs: f64) -> bool {
-        let ts = Duration::from_secs_f64(0.02);
+        let ts = Duration::from_secs_f64(self.ts);
         let t0 = Instant::now();
         let mut next = t0;
         while t0.elapsed().as_secs_f64() < secs {
@@ -335,7 +388,7 @@ fn deadline_miss_sends_the_previous_plans_next_input_and_is_logged() {
     let mut lp = LiveLoop::new(
         config,
         SlowEveryThird { n: 0 },
-        MockTracker::new(),
+        MockTracker::new(joint_sweep),
         HoldForecast,
         client,
         LoopOptions {
@@ -373,4 +426,81 @@ fn deadline_miss_sends_the_previous_plans_next_input_and_is_logged() {
         cmds.iter().any(|c| ((c * 1000.0).round() as i64) % 10 == 5),
         "{cmds:?}"
     );
+}
+
+/// With the MPC: tracker loss brings the arm to rest within the acceleration bound (at
+/// most a sample later than the stand-in, at the paper's Ts), and tracking resumes.
+#[test]
+fn mpc_tracker_loss_decelerates_to_rest_and_resumes() {
+    let mut r = mpc_rig((5, 9));
+    r.arm_and_track();
+    let v0 = r.robot_qd().amax();
+    r.tracker.silence(true);
+    let silenced = Instant::now();
+    let mut rest_at = None;
+    while silenced.elapsed() < Duration::from_secs(1) {
+        r.run(0.01);
+        if rest_at.is_none() && r.robot_qd().amax() < 1e-9 {
+            rest_at = Some(silenced.elapsed().as_secs_f64());
+        }
+    }
+    let rest_at = rest_at.expect("arm at rest");
+    assert!(
+        rest_at <= 0.2 + v0 / 5.0 + 2.0 * r.ts,
+        "at rest after {rest_at:.3} s from {v0:.3} rad/s"
+    );
+    assert_eq!(r.lp.phase(), Phase::TrackerLost);
+    r.limits_held();
+    r.tracker.silence(false);
+    r.run(1.0);
+    assert_eq!(r.lp.phase(), Phase::Tracking);
+    assert!(r.robot_qd().amax() > 0.01, "the MPC follows again");
+    assert!(r
+        .log
+        .text()
+        .contains("tracker silent: decelerating to rest"));
+    r.limits_held();
+}
+
+/// With the MPC: a dropped connection stops the arm; after the reconnection the loop waits
+/// for the operator, and the re-armed MPC plans from the arm's actual state.
+#[test]
+fn mpc_connection_drop_waits_for_rearm_and_resumes_within_the_limits() {
+    let mut r = mpc_rig((5, 9));
+    r.arm_and_track();
+    r.emu.drop_connections();
+    r.run(1.5);
+    assert_eq!(r.lp.phase(), Phase::WaitingForArm, "{}", r.log.text());
+    assert!(r.robot_qd().amax() < 1e-9);
+    r.op.arm.store(true, Ordering::SeqCst);
+    r.run(1.0);
+    assert_eq!(r.lp.phase(), Phase::Tracking);
+    assert!(r.robot_qd().amax() > 0.01);
+    assert!(r.log.text().contains("robot state unavailable"));
+    r.limits_held();
+}
+
+/// With the MPC on a CB3 (real-time interface): a protective stop holds, an early arm
+/// request is ignored, and after unlock and re-arm the arm moves again within the limits.
+#[test]
+fn mpc_protective_stop_holds_and_resumes_after_rearm() {
+    let mut r = mpc_rig((3, 2));
+    r.arm_and_track();
+    r.emu.protective_stop();
+    r.run(0.6);
+    assert_eq!(r.lp.phase(), Phase::SafetyHold);
+    assert!(r.robot_qd().amax() < 1e-9);
+    r.op.arm.store(true, Ordering::SeqCst);
+    r.run(0.3);
+    assert_eq!(r.lp.phase(), Phase::SafetyHold);
+    r.emu.with_world(|w| w.protective_stop = false);
+    r.run(0.6);
+    assert_eq!(r.lp.phase(), Phase::WaitingForArm);
+    assert!(r.robot_qd().amax() < 1e-9, "no snap back to a stale target");
+    r.op.arm.store(true, Ordering::SeqCst);
+    r.run(1.0);
+    assert_eq!(r.lp.phase(), Phase::Tracking);
+    assert!(r.robot_qd().amax() > 0.01);
+    assert!(r.log.text().contains("ProtectiveStop"));
+    r.limits_held();
 }

@@ -1,0 +1,204 @@
+//! `teleop run` end to end through the binary: a UR emulator on loopback (standard ports
+//! plus an offset), the tracker's frames written into a pseudo-terminal the binary opens
+//! as its serial port, `--armed`, then SIGINT. The arm must follow the hand, the session
+//! log must hold the run, and the interrupt must end it with a controlled stop; with
+//! `--dry-run` nothing may reach the robot.
+
+use serialport::{SerialPort, TTYPort};
+use std::io::Write;
+use std::process::{Child, Command, Stdio};
+use std::sync::atomic::{AtomicBool, Ordering};
+use std::sync::Arc;
+use std::time::{Duration, Instant};
+use teleop_host::emulator::{Emulator, EmulatorConfig};
+use teleop_host::live::config::MappingSection;
+use teleop_host::scenario::{start_joints, start_pose};
+use teleop_host::ur::ControllerVersion;
+use teleop_tracker::wire::{self, Frame, HandPose, Status};
+
+/// Writes tracker frames at 100 Hz into the pty's master until `stop`: the hand, in the
+/// shoulder frame of the default mapping, at the start pose, swaying ±8 cm sideways with
+/// a 2 s period (slow enough for the MPC to track well inside its limits).
+fn feed_tracker(mut master: TTYPort, stop: Arc<AtomicBool>) {
+    let mapping = MappingSection::default();
+    let start = start_pose().position;
+    let mut seq = 0u32;
+    let t0 = Instant::now();
+    while !stop.load(Ordering::SeqCst) {
+        let t = t0.elapsed().as_secs_f64();
+        let p = [
+            start[0] - mapping.shoulder[0],
+            start[1] - mapping.shoulder[1] + 0.08 * (std::f64::consts::TAU * t / 2.0).sin(),
+            start[2] - mapping.shoulder[2],
+        ];
+        let frame = Frame {
+            seq,
+            timestamp_us: (t * 1e6) as u32,
+            status: Status(Status::CALIBRATED),
+            hand: HandPose {
+                position: p.map(|v| (v / mapping.scale) as f32),
+                orientation: [1.0, 0.0, 0.0, 0.0],
+            },
+            elbow_rad: Some(0.5),
+        };
+        let (bytes, n) = wire::encode(&frame);
+        // Before `teleop run` opens the slave side, writes may fail: keep going.
+        let _ = master.write_all(&bytes[..n]);
+        seq = seq.wrapping_add(1);
+        std::thread::sleep(Duration::from_millis(10));
+    }
+}
+
+struct Rig {
+    emulator: Emulator,
+    child: Child,
+    stop_feed: Arc<AtomicBool>,
+    feeder: std::thread::JoinHandle<()>,
+    log: std::path::PathBuf,
+}
+
+/// Starts the emulator at `offset`, the tracker feed, and `teleop run` with `extra` flags.
+fn start(offset: u16, extra: &[&str]) -> Rig {
+    let emulator = Emulator::start(EmulatorConfig {
+        version: ControllerVersion::new(5, 9),
+        port_offset: offset,
+        q0: start_joints(),
+        ..EmulatorConfig::default()
+    })
+    .expect("the emulator starts on the offset ports");
+    let (master, slave) = TTYPort::pair().expect("a pseudo-terminal pair");
+    let tty = slave.name().expect("the slave side has a path");
+    // `teleop run` takes the slave side's lock itself.
+    drop(slave);
+    let stop_feed = Arc::new(AtomicBool::new(false));
+    let feeder = {
+        let stop = stop_feed.clone();
+        std::thread::spawn(move || feed_tracker(master, stop))
+    };
+    let log = std::env::temp_dir().join(format!("teleop-run-{}-{offset}.csv", std::process::id()));
+    let _ = std::fs::remove_file(&log);
+    let offset_arg = offset.to_string();
+    let mut args = vec![
+        "run",
+        "--robot",
+        "127.0.0.1",
+        "--port-offset",
+        &offset_arg,
+        "--tracker",
+        &tty,
+        "--armed",
+        "--rt-priority",
+        "1",
+        "--log",
+        log.to_str().unwrap(),
+    ];
+    args.extend_from_slice(extra);
+    let child = Command::new(env!("CARGO_BIN_EXE_teleop"))
+        .args(&args)
+        .stdin(Stdio::null())
+        .stdout(Stdio::piped())
+        .stderr(Stdio::piped())
+        .spawn()
+        .expect("teleop runs");
+    Rig {
+        emulator,
+        child,
+        stop_feed,
+        feeder,
+        log,
+    }
+}
+
+impl Rig {
+    /// Interrupts `teleop run` as Ctrl-C does and returns its exit status and stderr.
+    fn interrupt(mut self) -> (std::process::ExitStatus, String, String, Emulator) {
+        let pid = self.child.id().to_string();
+        let sent = Command::new("kill").args(["-INT", &pid]).status().unwrap();
+        assert!(sent.success());
+        let t0 = Instant::now();
+        let status = loop {
+            if let Some(s) = self.child.try_wait().unwrap() {
+                break s;
+            }
+            if t0.elapsed() > Duration::from_secs(10) {
+                let _ = self.child.kill();
+                panic!("teleop run did not end within 10 s of SIGINT");
+            }
+            std::thread::sleep(Duration::from_millis(20));
+        };
+        let t_stop = t0.elapsed();
+        let out = self.child.wait_with_output().unwrap();
+        self.stop_feed.store(true, Ordering::SeqCst);
+        let _ = self.feeder.join();
+        let log = std::fs::read_to_string(&self.log).unwrap_or_default();
+        let _ = std::fs::remove_file(&self.log);
+        assert!(
+            t_stop < Duration::from_secs(5),
+            "controlled stop took {t_stop:?}"
+        );
+        (
+            status,
+            String::from_utf8_lossy(&out.stderr).into_owned(),
+            log,
+            self.emulator,
+        )
+    }
+}
+
+/// Port offsets away from the standard ports and from each other's tests.
+fn offset(slot: u16) -> u16 {
+    10_000 + (std::process::id() % 500) as u16 * 20 + slot * 10
+}
+
+#[test]
+fn run_follows_the_tracker_logs_the_session_and_stops_on_sigint() {
+    let rig = start(offset(0), &[]);
+    std::thread::sleep(Duration::from_secs(4));
+    let moved = rig
+        .emulator
+        .with_world(|w| (w.plant.q() - start_joints()).amax());
+    let (status, stderr, log, emulator) = rig.interrupt();
+    let (scripts, refused, qd) =
+        emulator.with_world(|w| (w.scripts_ok, w.script_errors.clone(), w.plant.qd().amax()));
+    emulator.shutdown();
+    assert!(status.success(), "exit {status:?}: {stderr}");
+    assert!(
+        scripts > 20,
+        "speedj lines reached the robot: {scripts}; {stderr}"
+    );
+    assert!(refused.is_empty(), "the robot refused {refused:?}");
+    assert!(
+        moved > 0.01,
+        "the arm followed the hand (moved {moved} rad); {stderr}"
+    );
+    assert!(qd < 1e-6, "at rest after the controlled stop: {qd}");
+    let rows: Vec<&str> = log.lines().collect();
+    assert!(rows.len() > 20, "session log rows: {}", rows.len());
+    assert!(
+        rows[0].contains("phase") && rows[0].contains("cmd1"),
+        "{}",
+        rows[0]
+    );
+    assert!(log.contains("tracking"), "the log shows the tracking phase");
+    assert!(log.contains("stop requested"), "the log records the stop");
+    assert!(stderr.contains("controlled stop"), "{stderr}");
+}
+
+#[test]
+fn dry_run_computes_but_commands_nothing() {
+    let rig = start(offset(1), &["--dry-run"]);
+    std::thread::sleep(Duration::from_secs(2));
+    let (status, stderr, log, emulator) = rig.interrupt();
+    let (scripts, moved) = emulator.with_world(|w| {
+        (
+            w.scripts_ok + w.script_errors.len() as u64,
+            (w.plant.q() - start_joints()).amax(),
+        )
+    });
+    emulator.shutdown();
+    assert!(status.success(), "exit {status:?}: {stderr}");
+    assert_eq!(scripts, 0, "a dry run sent script lines");
+    assert!(moved < 1e-9);
+    assert!(log.lines().count() > 10, "the dry run is logged: {stderr}");
+    assert!(stderr.contains("dry run"), "{stderr}");
+}

@@ -2,14 +2,16 @@
 //! recorded human motions, the control thread pinned to CPU 0 (SCHED_FIFO where allowed)
 //! while CPU 1 runs a CPU-and-memory stress load. Prints, per scenario, the mean, median,
 //! 99th percentile and maximum of the MPC computation per control step and the deadline
-//! misses (steps longer than Ts = 100 ms) and steps over 2 ms.
+//! misses (steps longer than Ts = 100 ms) and steps over 2 ms; beside them the control
+//! thread's CPU time per step and the hypervisor's steal during each scenario, which tell
+//! the computation's own worst case from the machine's interruptions.
 //!
 //! `cargo bench -p teleop-host --bench control_timing` (add `-- --no-stress` for a quiet run)
 
 use std::sync::atomic::{AtomicBool, Ordering};
 use std::sync::Arc;
 use teleop_host::cli::sim::default_shoulder;
-use teleop_host::live::rt::{make_current_thread_realtime, pin_current_thread};
+use teleop_host::live::rt::{make_current_thread_realtime, pin_current_thread, steal_ticks};
 use teleop_host::scenario::{start_pose, PaperScenario, SampledScenario, Scenario};
 use teleop_host::sim::{run, SimOptions, TimeStats};
 
@@ -31,6 +33,16 @@ fn stress(stop: Arc<AtomicBool>, cpu: usize) {
         }
     }
     std::hint::black_box(&buffer);
+}
+
+/// The share of CPU time stolen between two `/proc/stat` readings, as text.
+fn steal_share(before: Option<(u64, u64)>, after: Option<(u64, u64)>) -> String {
+    match (before, after) {
+        (Some((s0, t0)), Some((s1, t1))) if t1 > t0 => {
+            format!("{:.0}%", 100.0 * (s1 - s0) as f64 / (t1 - t0) as f64)
+        }
+        _ => "n/a".into(),
+    }
 }
 
 fn main() {
@@ -69,27 +81,44 @@ fn main() {
         }
     }
     println!(
-        "{:<40} {:>6} {:>9} {:>9} {:>9} {:>9} {:>7} {:>7}",
-        "scenario", "steps", "mean µs", "p50 µs", "p99 µs", "max µs", ">2 ms", "misses"
+        "{:<40} {:>6} {:>8} {:>8} {:>8} {:>8} {:>6} {:>8} {:>8} {:>6} {:>6}",
+        "scenario",
+        "steps",
+        "mean µs",
+        "p50 µs",
+        "p99 µs",
+        "max µs",
+        ">2 ms",
+        "cpu mean",
+        "cpu max",
+        "misses",
+        "steal"
     );
     let mut all = Vec::new();
+    let mut all_cpu = Vec::new();
     for scenario in &scenarios {
         let options = SimOptions {
             duration: scenario.duration(),
             ..Default::default()
         };
         let mut times = Vec::new();
+        let mut cpu = Vec::new();
+        let steal_before = steal_ticks();
         let result = run(
             scenario.as_ref(),
             &options,
-            |r| times.push(r.solve_us),
+            |r| {
+                times.push(r.solve_us);
+                cpu.push(r.solve_cpu_us);
+            },
             &mut |_| {},
         )
         .expect("simulation runs");
         let t = TimeStats::of(&times);
+        let c = TimeStats::of(&cpu);
         let over = times.iter().filter(|v| **v > 2000.0).count();
         println!(
-            "{:<40} {:>6} {:>9.0} {:>9.0} {:>9.0} {:>9.0} {:>7} {:>7}",
+            "{:<40} {:>6} {:>8.0} {:>8.0} {:>8.0} {:>8.0} {:>6} {:>8.0} {:>8.0} {:>6} {:>6}",
             scenario.name(),
             times.len(),
             t.mean,
@@ -97,20 +126,32 @@ fn main() {
             t.p99,
             t.max,
             over,
-            result.summary.deadline_misses
+            c.mean,
+            c.max,
+            result.summary.deadline_misses,
+            steal_share(steal_before, steal_ticks())
         );
         all.extend(times);
+        all_cpu.extend(cpu);
     }
     let t = TimeStats::of(&all);
+    let c = TimeStats::of(&all_cpu);
     println!(
-        "{:<40} {:>6} {:>9.0} {:>9.0} {:>9.0} {:>9.0} {:>7}",
+        "{:<40} {:>6} {:>8.0} {:>8.0} {:>8.0} {:>8.0} {:>6} {:>8.0} {:>8.0}",
         "all",
         all.len(),
         t.mean,
         t.p50,
         t.p99,
         t.max,
-        all.iter().filter(|v| **v > 2000.0).count()
+        all.iter().filter(|v| **v > 2000.0).count(),
+        c.mean,
+        c.max
+    );
+    println!(
+        "wall: µs per control step on the clock; cpu: the control thread's CPU time over the \
+         same step (wall minus the time it was not running); steal: the share of the \
+         machine's CPU time its hypervisor took during the scenario"
     );
     stop.store(true, Ordering::Relaxed);
     if let Some(h) = stressor {

@@ -2,6 +2,7 @@
 //! (a lagging, acceleration-limited velocity servo, not the MPC's model) towards a hand
 //! reference, with every figure a user checks the controller by.
 
+use crate::live::rt::thread_cpu_time;
 use crate::plant::{Plant, PlantConfig, SimulatedUr5};
 use crate::scenario::{start_joints, Scenario};
 use crate::sim_emulated::EmulatedArm;
@@ -82,6 +83,9 @@ pub struct StepRecord {
     pub slack: f64,
     /// Wall time of the MPC step (µs).
     pub solve_us: f64,
+    /// CPU time of the controller thread over the same computation (µs): below
+    /// `solve_us` by the time the thread was not running. Not in `log.csv`.
+    pub solve_cpu_us: f64,
     /// SQP steps.
     pub sqp_iterations: u32,
     /// QP iterations summed over the SQP steps.
@@ -198,8 +202,11 @@ pub struct Summary {
     pub max_joint_accel: f64,
     /// Highest |θ̈| the simulated plant had (rad/s²).
     pub max_plant_accel: f64,
-    /// MPC solve time per control step (µs).
+    /// MPC solve time per control step (µs, wall clock).
     pub solve_us: TimeStats,
+    /// CPU time of the controller thread per control step (µs): the computation alone,
+    /// without the time the thread was preempted or its virtual CPU stolen.
+    pub solve_cpu_us: TimeStats,
     /// Most QP iterations of one control step (summed over its SQP steps).
     pub qp_iterations_max: u32,
     /// Most SQP steps of one control step.
@@ -298,6 +305,7 @@ pub fn run(
     let table = cfg.planes.first().copied();
     let ellipsoid = cfg.ellipsoids.first().copied();
     let mut times = Vec::with_capacity(steps);
+    let mut cpu_times = Vec::with_capacity(steps);
     let mut se_pos_all = 0.0;
     // Per step: was the reference feasible, and the squared position and angle errors.
     let mut tracking: Vec<(bool, f64, f64)> = Vec::with_capacity(steps);
@@ -311,9 +319,15 @@ pub fn run(
         let reference = scenario.pose(t);
         predictor.observe(t, &reference);
         predictor.forecast(ts, &mut forecast[..cfg.horizon]);
+        let cpu_started = thread_cpu_time();
         let started = Instant::now();
         let report = mpc.step_observed(&state, &forecast[..cfg.horizon], on_qp);
         let solve_us = started.elapsed().as_secs_f64() * 1e6;
+        let solve_cpu_us = match (cpu_started, thread_cpu_time()) {
+            (Some(a), Some(b)) => b.saturating_sub(a).as_secs_f64() * 1e6,
+            _ => solve_us,
+        };
+        cpu_times.push(solve_cpu_us);
         times.push(solve_us);
         if solve_us > ts * 1e6 {
             summary.deadline_misses += 1;
@@ -423,6 +437,7 @@ pub fn run(
             det_j,
             slack: report.max_slack,
             solve_us,
+            solve_cpu_us,
             sqp_iterations: report.sqp_iterations,
             qp_iterations: report.qp_iterations,
             status: report.status.as_str(),
@@ -437,6 +452,7 @@ pub fn run(
         SimArm::Emulator(v) => format!("emulator {v}"),
     };
     summary.solve_us = TimeStats::of(&times);
+    summary.solve_cpu_us = TimeStats::of(&cpu_times);
     let (se_pos, se_rot, n_track) = feasible_tracking(&tracking, cfg.horizon);
     summary.tracking_steps = n_track;
     if n_track > 0 {

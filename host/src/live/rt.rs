@@ -85,3 +85,37 @@ pub fn pin_current_thread(cpu: usize) -> std::io::Result<()> {
         ))
     }
 }
+
+/// CPU time the calling thread has run (Linux: `CLOCK_THREAD_CPUTIME_ID`); `None`
+/// elsewhere or on error. Set against wall time it tells computation from the time the
+/// thread was not running (preemption, or a hypervisor's steal on a virtual machine).
+pub fn thread_cpu_time() -> Option<std::time::Duration> {
+    #[cfg(target_os = "linux")]
+    {
+        let mut ts = libc::timespec {
+            tv_sec: 0,
+            tv_nsec: 0,
+        };
+        // SAFETY: `ts` is a valid, writable timespec that outlives the call; the clock id
+        // is a constant the kernel knows.
+        let rc = unsafe { libc::clock_gettime(libc::CLOCK_THREAD_CPUTIME_ID, &mut ts) };
+        (rc == 0).then(|| std::time::Duration::new(ts.tv_sec as u64, ts.tv_nsec as u32))
+    }
+    #[cfg(not(target_os = "linux"))]
+    {
+        None
+    }
+}
+
+/// Time the machine's CPUs spent stolen by the hypervisor since boot (the `steal` column
+/// of `/proc/stat`, Linux), as a fraction-ready pair (steal, total) of clock ticks.
+pub fn steal_ticks() -> Option<(u64, u64)> {
+    let stat = std::fs::read_to_string("/proc/stat").ok()?;
+    let cpu = stat.lines().next()?.strip_prefix("cpu ")?;
+    let ticks: Vec<u64> = cpu
+        .split_whitespace()
+        .filter_map(|v| v.parse().ok())
+        .collect();
+    let steal = *ticks.get(7)?;
+    Some((steal, ticks.iter().sum()))
+}

@@ -300,3 +300,93 @@ fn qp_gradient_is_the_merit_gradient() {
         "only {checked} samples were free of active constraints"
     );
 }
+
+/// Solving each QP hard-first (slacks fixed at zero, kept when the slacks' bound
+/// multipliers come out non-negative) gives the soft QP's optimum: in closed loop on the
+/// case study and on a recorded motion that presses the arm onto the table, the plans of
+/// the two formulations agree at every sample.
+#[test]
+fn hard_first_qps_give_the_soft_qps_plans() {
+    let scenarios: Vec<Box<dyn Scenario>> = vec![
+        Box::new(PaperScenario::new()),
+        Box::new(mocap("cmu_02_06_bend_scoop_lift.csv")),
+    ];
+    for scenario in &scenarios {
+        let mut soft_cfg = MpcConfig::paper();
+        soft_cfg.hard_qp_first = false;
+        let mut hard_first = Box::new(Mpc::new(MpcConfig::paper()).unwrap());
+        let mut soft = Box::new(Mpc::new(soft_cfg).unwrap());
+        let mut plant = SimulatedUr5::new(PlantConfig::default(), start_joints());
+        let mut predictor = LinearExtrapolation::default();
+        let mut forecast = [scenario.pose(0.0); MAX_HORIZON];
+        let (ts, n) = (0.1, 10);
+        let mut worst = 0.0f64;
+        let steps = (scenario.duration().min(30.0) / ts) as usize;
+        for step in 0..steps {
+            let t = step as f64 * ts;
+            let state = RobotState {
+                theta: plant.q(),
+                theta_dot: plant.qd(),
+            };
+            predictor.observe(t, &scenario.pose(t));
+            predictor.forecast(ts, &mut forecast[..n]);
+            let a = hard_first.step(&state, &forecast[..n]);
+            let b = soft.step(&state, &forecast[..n]);
+            assert_eq!(a.status, b.status, "{} t = {t}", scenario.name());
+            for (pa, pb) in hard_first.plan().iter().zip(soft.plan()) {
+                worst = worst.max((pa - pb).amax());
+            }
+            plant.speedj(a.speed_command, 5.0);
+            for _ in 0..10 {
+                plant.advance(ts / 10.0);
+            }
+        }
+        println!(
+            "{}: {steps} samples, plans within {worst:.1e} rad/s²",
+            scenario.name()
+        );
+        assert!(worst < 1e-6, "{}: plans differ by {worst}", scenario.name());
+    }
+}
+
+/// From a state with the end effector 5 cm under the table bound, at rest, the table rows
+/// cannot be met at the first nodes: the hard QP is infeasible and the soft one takes over
+/// (slacks come out positive), with the same plans as the soft-only formulation.
+#[test]
+fn hard_first_falls_back_to_the_soft_qp_when_the_constraints_cannot_be_met() {
+    let arm = teleop_core::kinematics::Arm::ur5();
+    let mut theta = start_joints();
+    while arm.frames(&theta).ee_position()[2] > 0.10 {
+        theta[1] += 0.005;
+    }
+    let mut reference = start_pose();
+    reference.position =
+        arm.frames(&theta).ee_position() - teleop_core::types::Vec3::new(0.0, 0.0, 0.05);
+    let forecast = [reference; MAX_HORIZON];
+    let mut soft_cfg = MpcConfig::paper();
+    soft_cfg.hard_qp_first = false;
+    let mut hard_first = Box::new(Mpc::new(MpcConfig::paper()).unwrap());
+    let mut soft = Box::new(Mpc::new(soft_cfg).unwrap());
+    let mut plant = SimulatedUr5::new(PlantConfig::default(), theta);
+    let mut softened = 0;
+    for _ in 0..10 {
+        let state = RobotState {
+            theta: plant.q(),
+            theta_dot: plant.qd(),
+        };
+        let a = hard_first.step(&state, &forecast[..10]);
+        let b = soft.step(&state, &forecast[..10]);
+        assert!(a.status.is_ok() && b.status.is_ok(), "{a:?} {b:?}");
+        if a.max_slack > 1e-6 {
+            softened += 1;
+        }
+        for (pa, pb) in hard_first.plan().iter().zip(soft.plan()) {
+            assert!((pa - pb).amax() < 1e-6, "{pa:?} vs {pb:?}");
+        }
+        plant.speedj(a.speed_command, 5.0);
+        for _ in 0..10 {
+            plant.advance(0.01);
+        }
+    }
+    assert!(softened >= 1, "the soft QP was never needed");
+}

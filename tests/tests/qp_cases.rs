@@ -453,13 +453,19 @@ fn distance_bound_covers_the_distance_to_the_new_optimum() {
             rec.load_into(solver.problem_mut()).unwrap();
             assert_eq!(solver.solve(&settings, None), Status::Optimal);
             let x0 = solver.x().to_vec();
+            let (lambda_bounds, lambda_rows) = (
+                solver.lambda_bounds().to_vec(),
+                solver.lambda_rows().to_vec(),
+            );
             let scale = 10f64.powf(rng.random_range(-8.0..-1.0));
             let mut perturbed = rec.clone();
             for g in perturbed.g.iter_mut() {
                 *g += scale * rng.random_range(-1.0..1.0);
             }
             perturbed.load_into(solver.problem_mut()).unwrap();
-            let Some(bound) = solver.distance_bound(&x0, modulus, &settings) else {
+            let Some(bound) =
+                solver.distance_bound(&x0, &lambda_bounds, &lambda_rows, modulus, &settings)
+            else {
                 panic!("case {case}: the old optimum is feasible, a bound must exist");
             };
             // The bound is computed from the old multipliers: solve afterwards.

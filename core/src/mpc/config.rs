@@ -65,6 +65,10 @@ pub struct MpcConfig {
     /// Line search of each SQP step: when the full step does not lower the exact-penalty
     /// merit, it is halved up to this many times (0: always take full steps).
     pub max_step_halvings: u32,
+    /// Solve each QP first with the slacks fixed at zero, and the soft QP only when that
+    /// is infeasible or its multipliers outweigh the L1 penalty: the same optimum, found on
+    /// a smaller QP whenever the constraints can be met (see `Mpc` for the argument).
+    pub hard_qp_first: bool,
     /// QP solver settings (its iteration cap bounds the time per SQP step).
     pub qp: Settings,
 }
@@ -106,6 +110,7 @@ impl MpcConfig {
             sqp_iterations: 5,
             sqp_tolerance: 1e-3,
             max_step_halvings: 4,
+            hard_qp_first: true,
             qp: Settings::DEFAULT,
         }
     }

@@ -162,6 +162,12 @@ pub struct Mpc {
     working_set: WorkingSet<QP_VARIABLES>,
     nodes: [Node; MAX_HORIZON],
     solver: MpcQpSolver,
+    /// The last accepted QP solution in the full (soft) variables: input changes, then
+    /// absolute slacks.
+    qp_step: [f64; QP_VARIABLES],
+    /// Its multipliers in the full variables (bounds, then rows), for the certified exit.
+    qp_lambda_bounds: [f64; QP_VARIABLES],
+    qp_lambda_rows: [f64; QP_ROWS],
 }
 
 impl Mpc {
@@ -178,6 +184,9 @@ impl Mpc {
             working_set: WorkingSet::new(),
             nodes: [Node::ZERO; MAX_HORIZON],
             solver: QpSolver::new(),
+            qp_step: [0.0; QP_VARIABLES],
+            qp_lambda_bounds: [0.0; QP_VARIABLES],
+            qp_lambda_rows: [0.0; QP_ROWS],
         })
     }
 
@@ -320,9 +329,7 @@ impl Mpc {
             }
             built = false;
             let warm = self.working_set.clone();
-            let qp_status = self.solver.solve(&self.config.qp, Some(&warm));
-            on_qp(&self.solver);
-            let its = self.solver.iterations();
+            let (qp_status, its) = self.solve_qp(&warm, on_qp);
             report.sqp_iterations += 1;
             report.qp_iterations += its;
             report.qp_iterations_max = report.qp_iterations_max.max(its);
@@ -384,19 +391,99 @@ impl Mpc {
     /// last QP's multipliers and H's smallest eigenvalue, at least min(w_u, slack L2): the
     /// Hessian is w_u·I plus positive semidefinite terms on the inputs and the slack L2
     /// weight on the slacks.
-    fn certified_next_step(&self) -> Option<f64> {
+    fn certified_next_step(&mut self) -> Option<f64> {
         let n = self.config.horizon;
         let nu = NUM_JOINTS * n;
         let mut x0 = [0.0; QP_VARIABLES];
         x0[nu..nu + SLACKS_PER_NODE * n].copy_from_slice(&self.slacks[..SLACKS_PER_NODE * n]);
         let modulus = self.config.weight_accel.min(self.config.slack_l2);
-        self.solver
-            .distance_bound(&x0[..nu + SLACKS_PER_NODE * n], modulus, &self.config.qp)
+        let nv = nu + SLACKS_PER_NODE * n;
+        let m = self.config.rows_per_node() * n;
+        self.solver.distance_bound(
+            &x0[..nv],
+            &self.qp_lambda_bounds[..nv],
+            &self.qp_lambda_rows[..m],
+            modulus,
+            &self.config.qp,
+        )
+    }
+
+    /// Solves the QP in storage (as [`Mpc::build_qp`] left it) into `qp_step` and the
+    /// multipliers; returns the status and the QP iterations spent.
+    ///
+    /// With `hard_qp_first`, the QP is first solved with every slack fixed at zero (its
+    /// columns dropped: the inputs alone, with the soft rows as hard ones). By exact-penalty
+    /// duality that solution is the soft QP's optimum exactly when each slack's bound
+    /// multiplier μ_s = L1 − Σ_r λ_r a_rs (the rows sharing it; H does not couple slacks
+    /// and inputs) is non-negative, i.e. no group's multipliers outweigh the L1 penalty.
+    /// Only when the hard QP is infeasible or a μ_s is negative is the soft QP solved. The
+    /// hard QP has a quarter fewer variables and none of the slack bounds.
+    fn solve_qp(
+        &mut self,
+        warm: &WorkingSet<QP_VARIABLES>,
+        on_qp: &mut dyn FnMut(&MpcQpSolver),
+    ) -> (QpStatus, u32) {
+        let n = self.config.horizon;
+        let nu = NUM_JOINTS * n;
+        let nv = nu + SLACKS_PER_NODE * n;
+        let m = self.config.rows_per_node() * n;
+        let mut iterations = 0;
+        if self.config.hard_qp_first {
+            let _ = self.solver.set_dims(nu, m);
+            let status = self.solver.solve(&self.config.qp, Some(warm));
+            on_qp(&self.solver);
+            iterations += self.solver.iterations();
+            if status == QpStatus::Optimal && self.take_hard_solution(nu, nv, m) {
+                return (status, iterations);
+            }
+            let _ = self.solver.set_dims(nv, m);
+        }
+        // The soft QP, warm-started with every slack at its bound (a hard attempt's set
+        // has none; entries already present are skipped).
+        let mut soft_warm = warm.clone();
+        for j in nu..nv {
+            soft_warm.push(ActiveConstraint::LowerBound(j as u16));
+        }
+        let status = self.solver.solve(&self.config.qp, Some(&soft_warm));
+        on_qp(&self.solver);
+        iterations += self.solver.iterations();
+        self.qp_step[..nv].copy_from_slice(self.solver.x());
+        self.qp_lambda_bounds[..nv].copy_from_slice(self.solver.lambda_bounds());
+        self.qp_lambda_rows[..m].copy_from_slice(self.solver.lambda_rows());
+        (status, iterations)
+    }
+
+    /// Takes the hard QP's solution as the soft QP's if every slack's bound multiplier is
+    /// non-negative (see [`Mpc::solve_qp`]); false otherwise.
+    fn take_hard_solution(&mut self, nu: usize, nv: usize, m: usize) -> bool {
+        let p = self.solver.problem();
+        let lambda_rows = self.solver.lambda_rows();
+        let tolerance = self.config.qp.dual_tolerance * (1.0 + self.config.slack_l1);
+        let mut mu = [0.0; QP_VARIABLES];
+        mu[nu..nv].copy_from_slice(&p.g[nu..nv]);
+        for (r, &l) in lambda_rows.iter().enumerate().take(m) {
+            if l != 0.0 {
+                for (j, mu_j) in mu.iter_mut().enumerate().take(nv).skip(nu) {
+                    *mu_j -= l * p.a[r][j];
+                }
+            }
+        }
+        if mu[nu..nv].iter().any(|&v| v < -tolerance) {
+            return false;
+        }
+        self.qp_step[..nu].copy_from_slice(self.solver.x());
+        self.qp_step[nu..nv].fill(0.0);
+        self.qp_lambda_bounds[..nu].copy_from_slice(self.solver.lambda_bounds());
+        for (l, m) in self.qp_lambda_bounds[nu..nv].iter_mut().zip(&mu[nu..nv]) {
+            *l = m.max(0.0);
+        }
+        self.qp_lambda_rows[..m].copy_from_slice(lambda_rows);
+        true
     }
 
     /// The plan moved by `alpha` times the QP's step, into `out` (within the input bound).
     fn trial_plan(&self, alpha: f64, out: &mut [Joints; MAX_HORIZON]) {
-        let x = self.solver.x();
+        let x = &self.qp_step;
         let limit = self.config.accel_limit;
         for k in 0..self.config.horizon {
             for i in 0..NUM_JOINTS {
@@ -438,7 +525,7 @@ impl Mpc {
         let mut moved = [Joints::zeros(); MAX_HORIZON];
         self.trial_plan(alpha, &mut moved);
         self.plan[..n].copy_from_slice(&moved[..n]);
-        let x = self.solver.x();
+        let x = &self.qp_step;
         let largest = x[..NUM_JOINTS * n]
             .iter()
             .fold(0.0f64, |m, v| m.max(libm::fabs(*v)));

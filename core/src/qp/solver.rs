@@ -97,8 +97,6 @@ pub struct QpSolver<const N: usize, const M: usize> {
     y: [f64; N],
     lambda_bounds: [f64; N],
     lambda_rows: [f64; M],
-    /// (n, m) of the problem the multipliers belong to; (0, 0) when there are none.
-    lambda_dims: (usize, usize),
     working_set: WorkingSet<N>,
     status: Status,
     iterations: u32,
@@ -125,7 +123,6 @@ impl<const N: usize, const M: usize> QpSolver<N, M> {
             y: [0.0; N],
             lambda_bounds: [0.0; N],
             lambda_rows: [0.0; M],
-            lambda_dims: (0, 0),
             working_set: WorkingSet::new(),
             status: Status::Unsolved,
             iterations: 0,
@@ -144,7 +141,6 @@ impl<const N: usize, const M: usize> QpSolver<N, M> {
         self.x.fill(0.0);
         self.lambda_bounds.fill(0.0);
         self.lambda_rows.fill(0.0);
-        self.lambda_dims = (0, 0);
         self.working_set.clear();
         self.status = Status::Unsolved;
         self.iterations = 0;
@@ -213,11 +209,6 @@ impl<const N: usize, const M: usize> QpSolver<N, M> {
         self.iterations = 0;
         self.status = self.run(settings, warm);
         self.extract();
-        self.lambda_dims = if self.status == Status::Optimal {
-            (self.problem.n(), self.problem.m())
-        } else {
-            (0, 0)
-        };
         self.status
     }
 
@@ -690,23 +681,34 @@ impl<const N: usize, const M: usize> QpSolver<N, M> {
     }
 
     /// A bound on the distance ‖x* − x₀‖₂ from the point `x0` (length n) to the optimum
-    /// x* of the problem now in storage, certified with the multipliers of the last solve
-    /// (of a problem of the same size, e.g. the previous SQP step's QP) and `modulus`, a
-    /// lower bound on the smallest eigenvalue of H. With r the Lagrangian gradient at x₀
-    /// and C = Σ λᵢ cᵢ(x₀) ≥ 0 the complementarity gap, strong convexity gives
-    /// ‖x* − x₀‖ ≤ (‖r‖ + √(‖r‖² + 2μC)) / μ. `None` when x₀ is infeasible (beyond the
-    /// primal tolerance), a multiplier sits on a side that no longer exists, or the sizes
-    /// changed. Costs one H·x₀ and one pass over A's nonzeros: far less than a solve, so a
-    /// caller can skip a solve whose step would be negligible.
-    pub fn distance_bound(&self, x0: &[f64], modulus: f64, settings: &Settings) -> Option<f64> {
+    /// x* of the problem in storage, certified by multipliers `lambda_bounds` (n) and
+    /// `lambda_rows` (m) in this solver's sign convention (typically those of a previous,
+    /// similar problem, e.g. the last SQP step's QP) and `modulus`, a lower bound on the
+    /// smallest eigenvalue of H. With r the Lagrangian gradient at x₀ and C = Σ λᵢ cᵢ(x₀) ≥ 0
+    /// the complementarity gap, strong convexity gives ‖x* − x₀‖ ≤ (‖r‖ + √(‖r‖² + 2μC)) / μ.
+    /// `None` when x₀ is infeasible (beyond the primal tolerance), a multiplier sits on a
+    /// side that does not exist, or a slice is short. Costs one H·x₀ and one pass over A's
+    /// nonzeros: far less than a solve, so a caller can skip a solve whose step would be
+    /// negligible.
+    pub fn distance_bound(
+        &mut self,
+        x0: &[f64],
+        lambda_bounds: &[f64],
+        lambda_rows: &[f64],
+        modulus: f64,
+        settings: &Settings,
+    ) -> Option<f64> {
         let n = self.problem.n();
         let m = self.problem.m();
-        if self.lambda_dims != (n, m)
-            || x0.len() < n
+        if x0.len() < n
+            || lambda_bounds.len() < n
+            || lambda_rows.len() < m
             || modulus.partial_cmp(&0.0) != Some(core::cmp::Ordering::Greater)
         {
             return None;
         }
+        // Row norms and supports of the problem now in storage.
+        self.validate(settings).ok()?;
         let p = &self.problem;
         let tol = settings.primal_tolerance;
         let mut gap = 0.0;
@@ -732,8 +734,8 @@ impl<const N: usize, const M: usize> QpSolver<N, M> {
         };
         let mut r = [0.0f64; N];
         for j in 0..n {
-            side(x0[j], p.lb[j], p.ub[j], self.lambda_bounds[j])?;
-            r[j] = dot(&p.h[j][..n], &x0[..n]) + p.g[j] - self.lambda_bounds[j];
+            side(x0[j], p.lb[j], p.ub[j], lambda_bounds[j])?;
+            r[j] = dot(&p.h[j][..n], &x0[..n]) + p.g[j] - lambda_bounds[j];
         }
         for i in 0..m {
             side(

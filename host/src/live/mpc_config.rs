@@ -83,6 +83,7 @@ pub fn mpc_config(c: &LiveConfig) -> Result<MpcConfig, ConfigError> {
         sqp_iterations: c.control.sqp_iterations,
         sqp_tolerance: c.solver.sqp_tolerance,
         max_step_halvings: MpcConfig::paper().max_step_halvings,
+        hard_qp_first: MpcConfig::paper().hard_qp_first,
         qp: Settings {
             max_iterations: c.solver.qp_max_iterations,
             ..Settings::DEFAULT

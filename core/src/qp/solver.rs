@@ -85,6 +85,9 @@ pub struct QpSolver<const N: usize, const M: usize> {
     row_norm: [f64; M],
     /// Where each row of A can be nonzero.
     row_support: [RowSupport; M],
+    /// The settings the problem in storage was last validated with (row norms and
+    /// supports are then current); `None` after any change to the problem.
+    validated_with: Option<Settings>,
     row_state: [i8; M],
     bound_state: [i8; N],
     /// Active constraints in factor order, with their multipliers (of the scaled normal).
@@ -112,6 +115,7 @@ impl<const N: usize, const M: usize> QpSolver<N, M> {
             factor: Factor::new(),
             row_norm: [0.0; M],
             row_support: [RowSupport::EMPTY; M],
+            validated_with: None,
             row_state: [INACTIVE; M],
             bound_state: [INACTIVE; N],
             active: [ActiveConstraint::LowerBound(0); N],
@@ -136,6 +140,7 @@ impl<const N: usize, const M: usize> QpSolver<N, M> {
         self.factor.n = 0;
         self.row_norm.fill(0.0);
         self.row_support.fill(RowSupport::EMPTY);
+        self.validated_with = None;
         self.row_state.fill(INACTIVE);
         self.bound_state.fill(INACTIVE);
         self.x.fill(0.0);
@@ -156,13 +161,52 @@ impl<const N: usize, const M: usize> QpSolver<N, M> {
     /// so anything may change between solves.
     pub fn problem_mut(&mut self) -> &mut QpProblem<N, M> {
         self.status = Status::Unsolved;
+        self.validated_with = None;
         &mut self.problem
     }
 
     /// Sets the number of variables and rows of the next problem.
+    ///
+    /// Dropping trailing variables (or rows) of a validated problem keeps its validation:
+    /// the row supports are cut to the remaining columns and the norms recomputed, so a
+    /// problem solved first on a leading subset of its variables is scanned once.
     pub fn set_dims(&mut self, n: usize, m: usize) -> Result<(), DimensionError> {
         self.status = Status::Unsolved;
-        self.problem.set_dims(n, m)
+        let shrinking = n <= self.problem.n() && m <= self.problem.m();
+        self.problem.set_dims(n, m)?;
+        match self.validated_with {
+            Some(settings) if shrinking => {
+                if self.cut_rows_to(n, &settings).is_err() {
+                    self.validated_with = None;
+                }
+            }
+            _ => self.validated_with = None,
+        }
+        Ok(())
+    }
+
+    /// Cuts the row supports to the first `n` columns and recomputes the norms (and the
+    /// check of rows left empty) of the first m rows.
+    fn cut_rows_to(&mut self, n: usize, settings: &Settings) -> Result<(), Status> {
+        let c = |j: u16| j.min(n as u16);
+        for i in 0..self.problem.m() {
+            let s = &mut self.row_support[i];
+            *s = RowSupport {
+                first: (c(s.first.0), c(s.first.1)),
+                second: (c(s.second.0), c(s.second.1)),
+            };
+            let row = &self.problem.a[i];
+            let norm = libm::sqrt(s.dot(row, row));
+            if norm == 0.0 {
+                let (lo, hi) = (self.problem.lb_a[i], self.problem.ub_a[i]);
+                let tol = settings.primal_tolerance;
+                if lo > tol * (1.0 + libm::fabs(lo)) || hi < -tol * (1.0 + libm::fabs(hi)) {
+                    return Err(Status::Infeasible);
+                }
+            }
+            self.row_norm[i] = norm;
+        }
+        Ok(())
     }
 
     /// Outcome of the last solve.
@@ -351,8 +395,19 @@ impl<const N: usize, const M: usize> QpSolver<N, M> {
         }
     }
 
-    /// Checks sizes and data; computes the row norms.
+    /// Checks sizes and data; computes the row norms and supports. Done once per problem
+    /// (and settings): a certified bound and the solve that follows share it.
     fn validate(&mut self, settings: &Settings) -> Result<(), Status> {
+        if self.validated_with == Some(*settings) {
+            return Ok(());
+        }
+        self.check(settings)?;
+        self.validated_with = Some(*settings);
+        Ok(())
+    }
+
+    /// The checks and row data of [`QpSolver::validate`].
+    fn check(&mut self, settings: &Settings) -> Result<(), Status> {
         let n = self.problem.n();
         let m = self.problem.m();
         let p = &self.problem;

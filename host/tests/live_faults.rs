@@ -242,14 +242,15 @@ impl<C: Controller, F: Forecaster> Rig<C, F> {
     }
 }
 
-#[test]
-fn tracker_loss_decelerates_to_rest_within_the_acceleration_bound() {
-    let mut r = rig((5, 9), 0.02);
+/// Tracker loss: at rest within the watchdog timeout plus the deceleration time (and
+/// `late` for the loop's sampling), in the `TrackerLost` phase; tracking resumes when poses
+/// return.
+fn tracker_loss_then_resume<C: Controller, F: Forecaster>(mut r: Rig<C, F>, late: f64) {
     r.arm_and_track();
     let v0 = r.robot_qd().amax();
     r.tracker.silence(true);
     let silenced = Instant::now();
-    // Timeout 0.2 s, then stopj(5): at rest within v0/5 s (+ one sample, lag-free stop).
+    // Timeout 0.2 s, then stopj(5): at rest within v0/5 s.
     let mut rest_at = None;
     while silenced.elapsed() < Duration::from_secs(1) {
         r.run(0.01);
@@ -259,7 +260,7 @@ fn tracker_loss_decelerates_to_rest_within_the_acceleration_bound() {
     }
     let rest_at = rest_at.expect("arm at rest");
     assert!(
-        rest_at <= 0.2 + v0 / 5.0 + 0.1,
+        rest_at <= 0.2 + v0 / 5.0 + late,
         "at rest after {rest_at:.3} s from {v0:.3} rad/s"
     );
     assert_eq!(r.lp.phase(), Phase::TrackerLost);
@@ -267,28 +268,28 @@ fn tracker_loss_decelerates_to_rest_within_the_acceleration_bound() {
     r.limits_held();
     // Poses return: tracking resumes from the actual state.
     r.tracker.silence(false);
-    r.run(0.5);
+    r.run(1.0);
     assert_eq!(r.lp.phase(), Phase::Tracking);
+    assert!(r.robot_qd().amax() > 0.01, "the controller follows again");
     assert!(r
         .log
         .text()
         .contains("tracker silent: decelerating to rest"));
+    r.limits_held();
 }
 
-#[test]
-fn connection_drop_stops_reconnects_and_waits_for_rearm() {
-    let mut r = rig((5, 9), 0.02);
+/// A dropped connection: the link comes back by itself (back-off), the loop waits for the
+/// operator with the arm at rest, and resumes within the limits once re-armed.
+fn connection_drop_then_rearm<C: Controller, F: Forecaster>(mut r: Rig<C, F>) {
     r.arm_and_track();
     r.emu.drop_connections();
-    r.run(0.3);
-    // The link comes back by itself (back-off), the loop waits for the operator.
-    r.run(1.0);
+    r.run(1.5);
     assert_eq!(r.lp.phase(), Phase::WaitingForArm, "{}", r.log.text());
     assert_eq!(r.lp.stats.robot_losses, 1);
     // Without commands the emulator's speedj ran out (t = 3·Ts): the arm is at rest.
     assert!(r.robot_qd().amax() < 1e-9);
     r.op.arm.store(true, Ordering::SeqCst);
-    r.run(0.8);
+    r.run(1.0);
     assert_eq!(r.lp.phase(), Phase::Tracking);
     assert!(r.robot_qd().amax() > 0.01);
     let log = r.log.text();
@@ -297,28 +298,61 @@ fn connection_drop_stops_reconnects_and_waits_for_rearm() {
     r.limits_held();
 }
 
-#[test]
-fn protective_stop_holds_and_resumes_only_after_unlock_and_rearm() {
-    let mut r = rig((3, 2), 0.02);
+/// A protective stop: hold (an early arm request is ignored), wait after the unlock with
+/// the arm still, and move again within the limits only after the re-arm.
+fn protective_stop_then_rearm<C: Controller, F: Forecaster>(mut r: Rig<C, F>) {
     r.arm_and_track();
     r.emu.protective_stop();
-    r.run(0.5);
+    r.run(0.6);
     assert_eq!(r.lp.phase(), Phase::SafetyHold);
     assert!(r.robot_qd().amax() < 1e-9);
-    // An arm request during the hold is ignored.
     r.op.arm.store(true, Ordering::SeqCst);
     r.run(0.3);
     assert_eq!(r.lp.phase(), Phase::SafetyHold);
     // Operator unlocks on the robot: the loop waits, the arm stays still.
     r.emu.with_world(|w| w.protective_stop = false);
-    r.run(0.5);
+    r.run(0.6);
     assert_eq!(r.lp.phase(), Phase::WaitingForArm);
     assert!(r.robot_qd().amax() < 1e-9, "no snap back to a stale target");
     r.op.arm.store(true, Ordering::SeqCst);
-    r.run(0.8);
+    r.run(1.0);
     assert_eq!(r.lp.phase(), Phase::Tracking);
+    assert!(r.robot_qd().amax() > 0.01);
     assert!(r.log.text().contains("ProtectiveStop"));
     r.limits_held();
+}
+
+#[test]
+fn tracker_loss_decelerates_to_rest_within_the_acceleration_bound() {
+    tracker_loss_then_resume(rig((5, 9), 0.02), 0.1);
+}
+
+#[test]
+fn connection_drop_stops_reconnects_and_waits_for_rearm() {
+    connection_drop_then_rearm(rig((5, 9), 0.02));
+}
+
+#[test]
+fn protective_stop_holds_and_resumes_only_after_unlock_and_rearm() {
+    protective_stop_then_rearm(rig((3, 2), 0.02));
+}
+
+/// The same three faults with the real MPC at the paper's Ts (at rest at most two samples
+/// after the stand-in's bound).
+#[test]
+fn mpc_tracker_loss_decelerates_to_rest_and_resumes() {
+    tracker_loss_then_resume(mpc_rig((5, 9)), 0.2);
+}
+
+#[test]
+fn mpc_connection_drop_waits_for_rearm_and_resumes_within_the_limits() {
+    connection_drop_then_rearm(mpc_rig((5, 9)));
+}
+
+/// On a CB3 (real-time interface).
+#[test]
+fn mpc_protective_stop_holds_and_resumes_after_rearm() {
+    protective_stop_then_rearm(mpc_rig((3, 2)));
 }
 
 #[test]
@@ -426,81 +460,4 @@ fn deadline_miss_sends_the_previous_plans_next_input_and_is_logged() {
         cmds.iter().any(|c| ((c * 1000.0).round() as i64) % 10 == 5),
         "{cmds:?}"
     );
-}
-
-/// With the MPC: tracker loss brings the arm to rest within the acceleration bound (at
-/// most a sample later than the stand-in, at the paper's Ts), and tracking resumes.
-#[test]
-fn mpc_tracker_loss_decelerates_to_rest_and_resumes() {
-    let mut r = mpc_rig((5, 9));
-    r.arm_and_track();
-    let v0 = r.robot_qd().amax();
-    r.tracker.silence(true);
-    let silenced = Instant::now();
-    let mut rest_at = None;
-    while silenced.elapsed() < Duration::from_secs(1) {
-        r.run(0.01);
-        if rest_at.is_none() && r.robot_qd().amax() < 1e-9 {
-            rest_at = Some(silenced.elapsed().as_secs_f64());
-        }
-    }
-    let rest_at = rest_at.expect("arm at rest");
-    assert!(
-        rest_at <= 0.2 + v0 / 5.0 + 2.0 * r.ts,
-        "at rest after {rest_at:.3} s from {v0:.3} rad/s"
-    );
-    assert_eq!(r.lp.phase(), Phase::TrackerLost);
-    r.limits_held();
-    r.tracker.silence(false);
-    r.run(1.0);
-    assert_eq!(r.lp.phase(), Phase::Tracking);
-    assert!(r.robot_qd().amax() > 0.01, "the MPC follows again");
-    assert!(r
-        .log
-        .text()
-        .contains("tracker silent: decelerating to rest"));
-    r.limits_held();
-}
-
-/// With the MPC: a dropped connection stops the arm; after the reconnection the loop waits
-/// for the operator, and the re-armed MPC plans from the arm's actual state.
-#[test]
-fn mpc_connection_drop_waits_for_rearm_and_resumes_within_the_limits() {
-    let mut r = mpc_rig((5, 9));
-    r.arm_and_track();
-    r.emu.drop_connections();
-    r.run(1.5);
-    assert_eq!(r.lp.phase(), Phase::WaitingForArm, "{}", r.log.text());
-    assert!(r.robot_qd().amax() < 1e-9);
-    r.op.arm.store(true, Ordering::SeqCst);
-    r.run(1.0);
-    assert_eq!(r.lp.phase(), Phase::Tracking);
-    assert!(r.robot_qd().amax() > 0.01);
-    assert!(r.log.text().contains("robot state unavailable"));
-    r.limits_held();
-}
-
-/// With the MPC on a CB3 (real-time interface): a protective stop holds, an early arm
-/// request is ignored, and after unlock and re-arm the arm moves again within the limits.
-#[test]
-fn mpc_protective_stop_holds_and_resumes_after_rearm() {
-    let mut r = mpc_rig((3, 2));
-    r.arm_and_track();
-    r.emu.protective_stop();
-    r.run(0.6);
-    assert_eq!(r.lp.phase(), Phase::SafetyHold);
-    assert!(r.robot_qd().amax() < 1e-9);
-    r.op.arm.store(true, Ordering::SeqCst);
-    r.run(0.3);
-    assert_eq!(r.lp.phase(), Phase::SafetyHold);
-    r.emu.with_world(|w| w.protective_stop = false);
-    r.run(0.6);
-    assert_eq!(r.lp.phase(), Phase::WaitingForArm);
-    assert!(r.robot_qd().amax() < 1e-9, "no snap back to a stale target");
-    r.op.arm.store(true, Ordering::SeqCst);
-    r.run(1.0);
-    assert_eq!(r.lp.phase(), Phase::Tracking);
-    assert!(r.robot_qd().amax() > 0.01);
-    assert!(r.log.text().contains("ProtectiveStop"));
-    r.limits_held();
 }

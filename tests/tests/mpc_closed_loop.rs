@@ -2,7 +2,7 @@
 //! recorded human motions, checked against the constraint bounds on the continuously
 //! moving plant; the SQP's QPs against Clarabel; and the SQP's convergence to a KKT point.
 
-use teleop_core::forecast::{HandPredictor, LinearExtrapolation};
+use teleop_core::forecast::{HandPredictor, LinearExtrapolation, Pose};
 use teleop_core::mpc::{Mpc, MpcConfig, RobotState, MAX_HORIZON};
 use teleop_host::cli::sim::{default_shoulder, record_of};
 use teleop_host::plant::{PlantConfig, SimulatedUr5};
@@ -173,19 +173,19 @@ fn closed_loop_qps_agree_with_clarabel() {
     println!("{} closed-loop QPs: worst relative objective error {worst_obj:.2e}, worst scaled |x − x_ref| {worst_x:.2e}", qps.len());
 }
 
-#[test]
-fn sqp_converges_to_a_kkt_point_and_five_steps_land_close() {
-    // Sample closed-loop states of the case study, then solve each sample's NLP with the
-    // iteration cap lifted and compare with the default five steps.
-    let scenario = PaperScenario::new();
+/// Runs `steps` samples (Ts = 0.1 s, N = 10) of `scenario` in closed loop with the lagging
+/// plant from the start joints and the straight-line forecast: `control(step, t, state,
+/// forecast)` returns the `speedj` target of the sample.
+fn closed_loop(
+    scenario: &dyn Scenario,
+    steps: usize,
+    mut control: impl FnMut(usize, f64, &RobotState, &[Pose]) -> teleop_core::types::Joints,
+) {
+    let ts = 0.1;
     let mut plant = SimulatedUr5::new(PlantConfig::default(), start_joints());
-    let mut live = Box::new(Mpc::new(MpcConfig::paper()).unwrap());
     let mut predictor = LinearExtrapolation::default();
     let mut forecast = [scenario.pose(0.0); MAX_HORIZON];
-    let ts = 0.1;
-    let mut checked = 0;
-    let mut worst_gap = 0.0f64;
-    for step in 0..400 {
+    for step in 0..steps {
         let t = step as f64 * ts;
         let state = RobotState {
             theta: plant.q(),
@@ -193,27 +193,41 @@ fn sqp_converges_to_a_kkt_point_and_five_steps_land_close() {
         };
         predictor.observe(t, &scenario.pose(t));
         predictor.forecast(ts, &mut forecast[..10]);
+        let command = control(step, t, &state, &forecast[..10]);
+        plant.speedj(command, 5.0);
+        for _ in 0..10 {
+            plant.advance(ts / 10.0);
+        }
+    }
+}
+
+#[test]
+fn sqp_converges_to_a_kkt_point_and_five_steps_land_close() {
+    // Sample closed-loop states of the case study, then solve each sample's NLP with the
+    // iteration cap lifted and compare with the default five steps.
+    let mut live = Box::new(Mpc::new(MpcConfig::paper()).unwrap());
+    let mut checked = 0;
+    let mut worst_gap = 0.0f64;
+    closed_loop(&PaperScenario::new(), 400, |step, t, state, forecast| {
         if step % 40 == 20 {
             // The live controller as it stands, run to convergence on this sample.
             let mut exact = live.clone();
             exact.set_sqp_limits(200, 1e-12);
-            let report = exact.step(&state, &forecast[..10]);
-            let (kkt, last_step) = exact.kkt_residual(&state, &forecast[..10]).unwrap();
+            let report = exact.step(state, forecast);
+            let (kkt, last_step) = exact.kkt_residual(state, forecast).unwrap();
             assert!(
                 kkt < 1e-6,
                 "t = {t}: KKT residual {kkt} (last step {last_step}, {report:?})"
             );
             // The live controller's five warm-started steps against that optimum.
-            let five = live.clone().step(&state, &forecast[..10]);
+            let five = live.clone().step(state, forecast);
             let gap = (five.accel - report.accel).amax();
             worst_gap = worst_gap.max(gap);
             println!("t = {t:4.1}: KKT {kkt:.1e}; five-step first input within {gap:.2e} rad/s² of the optimum");
             checked += 1;
         }
-        let report = live.step(&state, &forecast[..10]);
-        plant.speedj(report.speed_command, 5.0);
-        plant.advance(ts);
-    }
+        live.step(state, forecast).speed_command
+    });
     assert!(checked >= 8);
     println!("worst five-step gap {worst_gap:.2e} rad/s²");
 }
@@ -225,23 +239,12 @@ fn sqp_converges_to_a_kkt_point_and_five_steps_land_close() {
 #[test]
 fn qp_gradient_is_the_merit_gradient() {
     use teleop_core::mpc::merit::merit;
-    let scenario = PaperScenario::new();
     let cfg = MpcConfig::paper();
     let arm = teleop_core::kinematics::Arm::ur5();
-    let mut plant = SimulatedUr5::new(PlantConfig::default(), start_joints());
     let mut live = Box::new(Mpc::new(cfg.clone()).unwrap());
-    let mut predictor = LinearExtrapolation::default();
-    let mut forecast = [scenario.pose(0.0); MAX_HORIZON];
-    let (ts, n) = (cfg.ts, cfg.horizon);
+    let n = cfg.horizon;
     let mut checked = 0;
-    for step in 0..300 {
-        let t = step as f64 * ts;
-        let state = RobotState {
-            theta: plant.q(),
-            theta_dot: plant.qd(),
-        };
-        predictor.observe(t, &scenario.pose(t));
-        predictor.forecast(ts, &mut forecast[..n]);
+    closed_loop(&PaperScenario::new(), 300, |step, t, state, forecast| {
         if step % 30 == 15 {
             // The plan the next sample linearizes at: the current one shifted by a node.
             let mut plan: Vec<_> = live.plan()[1..].to_vec();
@@ -250,28 +253,19 @@ fn qp_gradient_is_the_merit_gradient() {
             probe.set_sqp_limits(1, 1e-12);
             let mut g = Vec::new();
             let mut slack_free = true;
-            probe.step_observed(&state, &forecast[..n], &mut |solver| {
+            probe.step_observed(state, forecast, &mut |solver| {
                 g = solver.problem().g[..6 * n].to_vec();
                 // Only rows far from their bound: the penalty is then locally zero.
                 let p = solver.problem();
                 slack_free = (0..p.m()).all(|r| {
-                    let lo = p.lb_a[r];
-                    let hi = p.ub_a[r];
                     // Rows read a·Δ (+ slack) against bounds given relative to the plan's
                     // values: a margin of 1e-3 either side.
-                    lo < -1e-3 && hi > 1e-3
+                    p.lb_a[r] < -1e-3 && p.ub_a[r] > 1e-3
                 });
             });
             if slack_free {
                 let value = |plan: &[teleop_core::types::Joints]| {
-                    merit(
-                        &cfg,
-                        &arm,
-                        &state.theta,
-                        &state.theta_dot,
-                        &forecast[..n],
-                        plan,
-                    )
+                    merit(&cfg, &arm, &state.theta, &state.theta_dot, forecast, plan)
                 };
                 let h = 1e-6;
                 let mut worst = 0.0f64;
@@ -291,10 +285,8 @@ fn qp_gradient_is_the_merit_gradient() {
                 checked += 1;
             }
         }
-        let report = live.step(&state, &forecast[..n]);
-        plant.speedj(report.speed_command, cfg.accel_limit);
-        plant.advance(ts);
-    }
+        live.step(state, forecast).speed_command
+    });
     assert!(
         checked >= 3,
         "only {checked} samples were free of active constraints"
@@ -316,31 +308,17 @@ fn hard_first_qps_give_the_soft_qps_plans() {
         soft_cfg.hard_qp_first = false;
         let mut hard_first = Box::new(Mpc::new(MpcConfig::paper()).unwrap());
         let mut soft = Box::new(Mpc::new(soft_cfg).unwrap());
-        let mut plant = SimulatedUr5::new(PlantConfig::default(), start_joints());
-        let mut predictor = LinearExtrapolation::default();
-        let mut forecast = [scenario.pose(0.0); MAX_HORIZON];
-        let (ts, n) = (0.1, 10);
         let mut worst = 0.0f64;
-        let steps = (scenario.duration().min(30.0) / ts) as usize;
-        for step in 0..steps {
-            let t = step as f64 * ts;
-            let state = RobotState {
-                theta: plant.q(),
-                theta_dot: plant.qd(),
-            };
-            predictor.observe(t, &scenario.pose(t));
-            predictor.forecast(ts, &mut forecast[..n]);
-            let a = hard_first.step(&state, &forecast[..n]);
-            let b = soft.step(&state, &forecast[..n]);
+        let steps = (scenario.duration().min(30.0) / 0.1) as usize;
+        closed_loop(scenario.as_ref(), steps, |_, t, state, forecast| {
+            let a = hard_first.step(state, forecast);
+            let b = soft.step(state, forecast);
             assert_eq!(a.status, b.status, "{} t = {t}", scenario.name());
             for (pa, pb) in hard_first.plan().iter().zip(soft.plan()) {
                 worst = worst.max((pa - pb).amax());
             }
-            plant.speedj(a.speed_command, 5.0);
-            for _ in 0..10 {
-                plant.advance(ts / 10.0);
-            }
-        }
+            a.speed_command
+        });
         println!(
             "{}: {steps} samples, plans within {worst:.1e} rad/s²",
             scenario.name()

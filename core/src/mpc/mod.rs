@@ -56,6 +56,10 @@ pub const QP_ROWS: usize = MAX_ROWS_PER_NODE * MAX_HORIZON;
 /// The QP solver instantiation the MPC uses.
 pub type MpcQpSolver = QpSolver<QP_VARIABLES, QP_ROWS>;
 
+/// The certified early exit is tried after steps shorter than this many times the SQP
+/// tolerance (longer ones are never followed by a step below it in practice).
+const CERTIFY_WITHIN: f64 = 100.0;
+
 /// The measured robot state at the start of a sample.
 #[derive(Clone, Copy, Debug, PartialEq)]
 pub struct RobotState {
@@ -362,10 +366,13 @@ impl Mpc {
             }
             if iteration + 1 < iterations {
                 // Linearize at the new plan (the next QP needs it anyway) and skip that QP
-                // when its step is certified below the tolerance already.
+                // when its step is certified below the tolerance already. Only worth trying
+                // once this step was within a factor of the tolerance: Gauss–Newton shrinks
+                // steps geometrically at best, so after a large one the next is not small.
                 self.build_qp(state, &forecast[..n]);
                 built = true;
-                if let Some(bound) = self.certified_next_step() {
+                let near = step * alpha < CERTIFY_WITHIN * self.config.sqp_tolerance;
+                if let Some(bound) = near.then(|| self.certified_next_step()).flatten() {
                     if bound < self.config.sqp_tolerance {
                         report.last_step = bound;
                         report.status = MpcStatus::Converged;

@@ -8,6 +8,8 @@ use crate::scenario::{start_joints, Scenario};
 use crate::sim_emulated::EmulatedArm;
 use crate::ur::ControllerVersion;
 use serde::Serialize;
+use std::sync::atomic::{AtomicBool, Ordering};
+use std::sync::Arc;
 use std::time::Instant;
 use teleop_core::forecast::{HandPredictor, LinearExtrapolation, Pose};
 use teleop_core::kinematics::quaternion::angle_between;
@@ -27,6 +29,9 @@ pub struct SimOptions {
     pub checks_per_step: usize,
     /// Where the simulated arm runs.
     pub arm: SimArm,
+    /// Set (e.g. from Ctrl-C) to end the run after the current step; the results then
+    /// cover the steps done.
+    pub stop: Option<Arc<AtomicBool>>,
 }
 
 /// Where the simulated UR5 of a simulation runs.
@@ -48,6 +53,7 @@ impl Default for SimOptions {
             plant: PlantConfig::default(),
             checks_per_step: 10,
             arm: SimArm::InProcess,
+            stop: None,
         }
     }
 }
@@ -179,6 +185,8 @@ pub struct Summary {
     pub scenario: String,
     /// Control steps simulated.
     pub steps: usize,
+    /// The run was stopped before the scenario's end (Ctrl-C); the figures cover `steps`.
+    pub interrupted: bool,
     /// Position RMSE (m) over the steps whose reference is feasible within one horizon Tp
     /// either side (perfect tracking would meet the end effector's table and case
     /// constraints from t − Tp to t + Tp: the MPC reacts to what it foresees, and catches
@@ -311,6 +319,14 @@ pub fn run(
     let mut tracking: Vec<(bool, f64, f64)> = Vec::with_capacity(steps);
     let sub = options.checks_per_step.max(1);
     for step in 0..steps {
+        if options
+            .stop
+            .as_ref()
+            .is_some_and(|s| s.load(Ordering::Relaxed))
+        {
+            summary.interrupted = true;
+            break;
+        }
         let t = step as f64 * ts;
         let state = RobotState {
             theta: plant.q(),
@@ -445,7 +461,7 @@ pub fn run(
         on_step(&record);
         log.push(record);
     }
-    summary.steps = steps;
+    summary.steps = log.len();
     summary.ur_link_errors = plant.link_errors();
     summary.arm = match options.arm {
         SimArm::InProcess => "in-process".into(),

@@ -103,3 +103,48 @@ fn sim_rejects_bad_arguments_with_a_message() {
         );
     }
 }
+
+/// Ctrl-C ends the (wall-time, emulated) run early and still leaves the summary, the log
+/// and the plots of what was simulated.
+#[test]
+fn sim_interrupted_writes_what_it_simulated() {
+    let dir = std::env::temp_dir().join(format!("teleop-sim-int-{}", std::process::id()));
+    let _ = std::fs::remove_dir_all(&dir);
+    let mut child = Command::new(env!("CARGO_BIN_EXE_teleop"))
+        .args(["sim", "--quiet", "--out", dir.to_str().unwrap()])
+        .stdout(std::process::Stdio::piped())
+        .stderr(std::process::Stdio::piped())
+        .spawn()
+        .expect("teleop runs");
+    std::thread::sleep(std::time::Duration::from_secs(3));
+    let pid = child.id().to_string();
+    assert!(Command::new("kill")
+        .args(["-INT", &pid])
+        .status()
+        .unwrap()
+        .success());
+    let t0 = std::time::Instant::now();
+    while child.try_wait().unwrap().is_none() {
+        assert!(
+            t0.elapsed() < std::time::Duration::from_secs(20),
+            "sim did not end after SIGINT"
+        );
+        std::thread::sleep(std::time::Duration::from_millis(50));
+    }
+    let out = child.wait_with_output().unwrap();
+    assert!(
+        out.status.success(),
+        "{}",
+        String::from_utf8_lossy(&out.stderr)
+    );
+    let summary: serde_json::Value =
+        serde_json::from_str(&std::fs::read_to_string(dir.join("summary.json")).unwrap()).unwrap();
+    assert_eq!(summary["interrupted"], true);
+    let steps = summary["steps"].as_u64().unwrap();
+    assert!((5..700).contains(&steps), "{steps} steps");
+    let log = std::fs::read_to_string(dir.join("log.csv")).unwrap();
+    assert_eq!(log.lines().count() as u64, steps + 1);
+    assert!(dir.join("fig4_obstacles.svg").exists());
+    assert!(String::from_utf8_lossy(&out.stdout).contains("interrupted"));
+    let _ = std::fs::remove_dir_all(&dir);
+}

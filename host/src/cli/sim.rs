@@ -10,12 +10,15 @@ use clap::Args;
 use indicatif::{ProgressBar, ProgressStyle};
 use std::io::{BufWriter, Write};
 use std::path::{Path, PathBuf};
+use std::sync::atomic::{AtomicBool, Ordering};
+use std::sync::Arc;
 use teleop_core::mpc::MpcQpSolver;
 use teleop_core::types::Vec3;
 
 /// Runs the MPC in closed loop on a simulated UR5 (a lagging, acceleration-limited velocity
 /// servo) following a hand reference, and writes `summary.json`, `log.csv` and SVG plots
-/// (like the paper's Figs. 3–6) into `--out`.
+/// (like the paper's Figs. 3–6) into `--out`. Ctrl-C ends the run early; what was simulated
+/// is still written.
 #[derive(Args, Debug)]
 pub struct SimArgs {
     /// `paper` (the built-in pick-and-place case study) or a CSV file with the header
@@ -130,6 +133,22 @@ pub fn run_cli(args: &SimArgs) -> Result<()> {
     (options.arm, options.checks_per_step) = sim_arm(args, options.mpc.ts)?;
     std::fs::create_dir_all(&args.out)
         .with_context(|| format!("cannot create {}", args.out.display()))?;
+    // Ctrl-C ends the run early, and what was simulated is still written.
+    let stop = Arc::new(AtomicBool::new(false));
+    {
+        let stop = stop.clone();
+        if let Err(e) = ctrlc::set_handler(move || {
+            if stop.swap(true, Ordering::SeqCst) {
+                std::process::exit(130);
+            }
+            eprintln!(
+                "interrupt: ending the simulation and writing what it has (again to exit at once)"
+            );
+        }) {
+            log::debug!("no Ctrl-C handler for sim: {e}");
+        }
+    }
+    options.stop = Some(stop);
     if options.arm != SimArm::InProcess {
         log::info!("the arm runs in a UR emulator on loopback: {duration:.0} s of wall time");
     }
@@ -199,6 +218,13 @@ pub fn run_cli(args: &SimArgs) -> Result<()> {
         s.scenario, s.steps, s.tracking_rmse_pos_m * 1e3, s.tracking_rmse_rot_deg,
         s.min_type1_z_m, s.min_type2_delta, s.solve_us.mean, s.solve_us.p99, s.solve_us.max, s.deadline_misses
     );
+    if s.interrupted {
+        let _ = writeln!(
+            out,
+            "interrupted: the figures cover the first {} steps",
+            s.steps
+        );
+    }
     let _ = writeln!(out, "wrote {}", args.out.display());
     Ok(())
 }

@@ -18,7 +18,10 @@
 //! joint rows (rad, rad/s) and one for the Cartesian rows (m, δ, m²), with an exact L1
 //! penalty plus a small quadratic one: whenever a plan meeting every constraint exists, the
 //! optimum meets them exactly; otherwise it violates them as little as the penalty allows.
-//! One slack per group and node (rather than per row) keeps the QP at 8N variables.
+//! One slack per group and node (rather than per row) keeps the QP at 8N variables, and
+//! each QP is tried first with the slacks fixed at zero (6N variables): by the same
+//! exact-penalty argument its solution is the soft QP's whenever the slacks' multipliers
+//! allow, and the soft QP is solved only when they do not (see `Mpc::solve_qp`).
 //!
 //! **Iteration.** Up to `sqp_iterations` Gauss–Newton steps per sample, each a QP solved by
 //! the in-house dual active-set solver; the plan is warm-started by shifting the previous

@@ -173,11 +173,23 @@ fn number(v: &Value, key: &str, idx: usize) -> Result<f64> {
 /// A vector of exactly `len` numbers. A missing field is an error when `required`,
 /// otherwise zeros (only used for `A` with m = 0).
 fn numbers(o: &Map<String, Value>, key: &str, len: usize, required: bool) -> Result<Vec<f64>> {
-    let Some(v) = o.get(key).filter(|v| !v.is_null()) else {
+    let Some(arr) = list(o, key, len)? else {
         if required && len > 0 {
             bail!("field `{key}` missing");
         }
         return Ok(vec![0.0; len]);
+    };
+    arr.iter()
+        .enumerate()
+        .map(|(i, x)| number(x, key, i))
+        .collect()
+}
+
+/// The list in field `key`, checked to hold `len` entries; `None` when the field is
+/// missing or `null`.
+fn list<'a>(o: &'a Map<String, Value>, key: &str, len: usize) -> Result<Option<&'a Vec<Value>>> {
+    let Some(v) = o.get(key).filter(|v| !v.is_null()) else {
+        return Ok(None);
     };
     let arr = v
         .as_array()
@@ -185,10 +197,7 @@ fn numbers(o: &Map<String, Value>, key: &str, len: usize, required: bool) -> Res
     if arr.len() != len {
         bail!("field `{key}` has {} entries, expected {len}", arr.len());
     }
-    arr.iter()
-        .enumerate()
-        .map(|(i, x)| number(x, key, i))
-        .collect()
+    Ok(Some(arr))
 }
 
 /// A rows×cols matrix given flat (row-major) or as a list of rows.
@@ -244,15 +253,9 @@ fn matrix(
 
 /// Bounds: a list with `null` for absent entries, or `null`/missing for all absent.
 fn bounds(o: &Map<String, Value>, key: &str, len: usize, absent: f64) -> Result<Vec<f64>> {
-    let Some(v) = o.get(key).filter(|v| !v.is_null()) else {
+    let Some(arr) = list(o, key, len)? else {
         return Ok(vec![absent; len]);
     };
-    let arr = v
-        .as_array()
-        .ok_or_else(|| anyhow!("field `{key}` must be a list"))?;
-    if arr.len() != len {
-        bail!("field `{key}` has {} entries, expected {len}", arr.len());
-    }
     arr.iter()
         .enumerate()
         .map(|(i, x)| {

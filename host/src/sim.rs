@@ -45,13 +45,26 @@ pub enum SimArm {
     Emulator(ControllerVersion),
 }
 
+impl SimArm {
+    /// Constraint checks per control interval Ts (s) that suit this arm: ten on the
+    /// continuously integrated in-process plant, one per state packet the UR client
+    /// receives from the emulator.
+    pub fn checks_per_step(&self, ts: f64) -> usize {
+        match self {
+            SimArm::InProcess => 10,
+            SimArm::Emulator(version) => (ts * version.stream_hz()).round().max(1.0) as usize,
+        }
+    }
+}
+
 impl Default for SimOptions {
     fn default() -> Self {
+        let mpc = MpcConfig::paper();
         SimOptions {
             duration: 60.0,
-            mpc: MpcConfig::paper(),
+            checks_per_step: SimArm::InProcess.checks_per_step(mpc.ts),
+            mpc,
             plant: PlantConfig::default(),
-            checks_per_step: 10,
             arm: SimArm::InProcess,
             stop: None,
         }

@@ -1,6 +1,8 @@
 //! The BROAD reader and metric on a small MATLAB v5 file written here, independent of the
 //! real data: a sensor held still at a known attitude, with a consistent reference.
 
+mod common;
+
 use std::io::Write;
 use std::path::Path;
 use teleop_host::broad;
@@ -185,16 +187,7 @@ fn eval_broad_prints_one_json_line_per_trial_and_the_mean() {
         .args(["--trials", "1-12"])
         .output()
         .unwrap();
-    assert!(
-        out.status.success(),
-        "{}",
-        String::from_utf8_lossy(&out.stderr)
-    );
-    let lines: Vec<serde_json::Value> = String::from_utf8(out.stdout)
-        .unwrap()
-        .lines()
-        .map(|l| serde_json::from_str(l).unwrap())
-        .collect();
+    let lines = common::successful_json_lines(&out);
     assert_eq!(lines.len(), 3, "{lines:?}");
     assert_eq!(lines[0]["trial"], "01_still_a");
     assert_eq!(lines[1]["trial"], "02_still_b");

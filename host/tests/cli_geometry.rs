@@ -1,5 +1,7 @@
 //! `teleop kin` and `teleop ellipsoid` end to end, through the built binary.
 
+mod common;
+
 use std::io::Write;
 use std::process::{Command, Output, Stdio};
 
@@ -18,13 +20,6 @@ fn teleop(args: &[&str], stdin: &str) -> Output {
         .write_all(stdin.as_bytes())
         .unwrap();
     child.wait_with_output().unwrap()
-}
-
-fn json_lines(out: &Output) -> Vec<serde_json::Value> {
-    String::from_utf8_lossy(&out.stdout)
-        .lines()
-        .map(|l| serde_json::from_str(l).expect("each line is JSON"))
-        .collect()
 }
 
 fn nums(v: &serde_json::Value) -> Vec<f64> {
@@ -46,7 +41,7 @@ fn kin_prints_the_pose_of_each_joint_vector() {
         "{}",
         String::from_utf8_lossy(&out.stderr)
     );
-    let lines = json_lines(&out);
+    let lines = common::json_lines(&out);
     assert_eq!(lines.len(), 2);
     let p = nums(&lines[0]["p"]);
     let expected = [-0.81725, -0.19145, 0.089159 - 0.09465];
@@ -60,14 +55,14 @@ fn kin_prints_the_pose_of_each_joint_vector() {
     // The home pose is singular (elbow stretched), a generic pose is not.
     assert!(lines[1]["det_j"].as_f64().unwrap().abs() < 1e-12);
     let out = teleop(&["kin"], "0.3 -1.2 1.4 -1.7 -1.5 0.2\n");
-    assert!(json_lines(&out)[0]["det_j"].as_f64().unwrap().abs() > 1e-3);
+    assert!(common::json_lines(&out)[0]["det_j"].as_f64().unwrap().abs() > 1e-3);
 }
 
 #[test]
 fn kin_reports_bad_lines_and_keeps_the_good_ones() {
     let out = teleop(&["kin"], "0 0 0 0 0 0\n1 2 3\n0 0 0 0 0 nan\n0 0 0 0 0 0\n");
     assert!(!out.status.success());
-    assert_eq!(json_lines(&out).len(), 2, "good lines are not lost");
+    assert_eq!(common::json_lines(&out).len(), 2, "good lines are not lost");
     let err = String::from_utf8_lossy(&out.stderr);
     assert!(
         err.contains("line 2") && err.contains("expected 6 numbers"),
@@ -93,7 +88,7 @@ fn ellipsoid_of_the_paper_case_box() {
         "{}",
         String::from_utf8_lossy(&out.stderr)
     );
-    let v = &json_lines(&out)[0];
+    let v = &common::json_lines(&out)[0];
     let c = nums(&v["center"]);
     assert!((c[0]).abs() < 1e-9 && (c[1] - 0.55).abs() < 1e-9 && c[2].abs() < 1e-9);
     let m = v["M"].as_array().unwrap();
@@ -120,7 +115,7 @@ fn ellipsoid_from_a_vertex_file() {
         String::from_utf8_lossy(&out.stderr)
     );
     // The minimum-volume ellipsoid of a simplex is centred at its centroid.
-    let c = nums(&json_lines(&out)[0]["center"]);
+    let c = nums(&common::json_lines(&out)[0]["center"]);
     for x in c {
         assert!((x - 0.25).abs() < 1e-6);
     }

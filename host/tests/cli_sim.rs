@@ -1,5 +1,7 @@
 //! `teleop sim` end to end through the binary: the files it promises, and its errors.
 
+mod common;
+
 use std::process::Command;
 
 fn teleop(args: &[&str]) -> std::process::Output {
@@ -24,11 +26,7 @@ fn sim_writes_summary_log_plots_and_exported_qps() {
         "--export-qps",
         qps.to_str().unwrap(),
     ]);
-    assert!(
-        out.status.success(),
-        "{}",
-        String::from_utf8_lossy(&out.stderr)
-    );
+    common::assert_success(&out);
     let summary: serde_json::Value =
         serde_json::from_str(&std::fs::read_to_string(dir.join("summary.json")).unwrap()).unwrap();
     for field in [
@@ -69,15 +67,7 @@ fn sim_writes_summary_log_plots_and_exported_qps() {
     }
     // The exported QPs are exactly what `teleop qp` reads, and it solves them.
     let solved = teleop(&["qp", qps.to_str().unwrap()]);
-    assert!(
-        solved.status.success(),
-        "{}",
-        String::from_utf8_lossy(&solved.stderr)
-    );
-    let lines: Vec<serde_json::Value> = String::from_utf8_lossy(&solved.stdout)
-        .lines()
-        .map(|l| serde_json::from_str(l).unwrap())
-        .collect();
+    let lines = common::successful_json_lines(&solved);
     assert!(lines.len() >= 30);
     assert!(lines.iter().all(|l| l["status"] == "optimal"));
     let _ = std::fs::remove_dir_all(&dir);
@@ -132,11 +122,7 @@ fn sim_interrupted_writes_what_it_simulated() {
         std::thread::sleep(std::time::Duration::from_millis(50));
     }
     let out = child.wait_with_output().unwrap();
-    assert!(
-        out.status.success(),
-        "{}",
-        String::from_utf8_lossy(&out.stderr)
-    );
+    common::assert_success(&out);
     let summary: serde_json::Value =
         serde_json::from_str(&std::fs::read_to_string(dir.join("summary.json")).unwrap()).unwrap();
     assert_eq!(summary["interrupted"], true);

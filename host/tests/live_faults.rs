@@ -4,7 +4,6 @@
 //! the connection drop and the protective stop with the real MPC at the paper's Ts,
 //! following a hand that sweeps around the start pose.
 
-use std::io::Write;
 use std::sync::atomic::Ordering;
 use std::sync::{Arc, Mutex};
 use std::time::{Duration, Instant};
@@ -15,7 +14,7 @@ use teleop_host::live::config::LiveConfig;
 use teleop_host::live::forecast::LinearForecaster;
 use teleop_host::live::mpc_config::mpc_config;
 use teleop_host::live::mpc_controller::MpcController;
-use teleop_host::live::session_log::SessionLog;
+use teleop_host::live::session_log::{MemoryLog, SessionLog};
 use teleop_host::live::Forecaster;
 use teleop_host::live::{
     ControlError, Controller, HandPose, HoldForecast, LiveLoop, LoopOptions, Operator, Phase,
@@ -96,29 +95,12 @@ fn hand_sweep(t: f64) -> HandPose {
     }
 }
 
-#[derive(Clone, Default)]
-struct Buf(Arc<Mutex<Vec<u8>>>);
-impl Write for Buf {
-    fn write(&mut self, b: &[u8]) -> std::io::Result<usize> {
-        self.0.lock().unwrap().extend_from_slice(b);
-        Ok(b.len())
-    }
-    fn flush(&mut self) -> std::io::Result<()> {
-        Ok(())
-    }
-}
-impl Buf {
-    fn text(&self) -> String {
-        String::from_utf8_lossy(&self.0.lock().unwrap()).into_owned()
-    }
-}
-
 struct Rig<C: Controller, F: Forecaster> {
     emu: Emulator,
     lp: LiveLoop<C, MockTracker, F, ReconnectingClient>,
     tracker: MockTracker,
     op: Arc<Operator>,
-    log: Buf,
+    log: MemoryLog,
     ts: f64,
     max_speed_seen: f64,
 }
@@ -177,7 +159,7 @@ fn rig_with<C: Controller, F: Forecaster>(
     let ts = config.control.ts;
     let tracker = MockTracker::new(path);
     let op = Arc::new(Operator::default());
-    let log = Buf::default();
+    let log = MemoryLog::default();
     let lp = LiveLoop::new(
         config,
         controller,
@@ -418,7 +400,7 @@ fn deadline_miss_sends_the_previous_plans_next_input_and_is_logged() {
     config.control.ts = 0.02; // budget 16 ms; the slow step takes 30 ms
     config.watchdog.speedj_hold = 0.06;
     let op = Arc::new(Operator::default());
-    let log = Buf::default();
+    let log = MemoryLog::default();
     let mut lp = LiveLoop::new(
         config,
         SlowEveryThird { n: 0 },

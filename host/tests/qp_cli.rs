@@ -1,6 +1,8 @@
 //! `teleop qp` end to end: output fields, `--warm`, `--repeat`, problems beyond the
 //! capacity, and bad input lines.
 
+mod common;
+
 use std::io::Write;
 use std::process::Command;
 
@@ -35,16 +37,7 @@ fn solves_reports_and_flags_too_large() {
         .arg(&path)
         .output()
         .unwrap();
-    assert!(
-        out.status.success(),
-        "{}",
-        String::from_utf8_lossy(&out.stderr)
-    );
-    let lines: Vec<serde_json::Value> = String::from_utf8(out.stdout)
-        .unwrap()
-        .lines()
-        .map(|l| serde_json::from_str(l).unwrap())
-        .collect();
+    let lines = common::successful_json_lines(&out);
     assert_eq!(lines.len(), 3);
     assert_eq!(lines[0]["name"], "box");
     assert_eq!(lines[0]["status"], "optimal");

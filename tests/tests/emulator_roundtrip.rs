@@ -269,7 +269,7 @@ fn mpc_through_the_ur_client_against_the_emulator_keeps_the_papers_constraints()
 #[test]
 fn sim_through_the_emulator_matches_the_in_process_sim() {
     for version in [ControllerVersion::new(5, 9), ControllerVersion::new(3, 2)] {
-        let checks = (0.1 * version.stream_hz()).round() as usize;
+        let checks = sim::SimArm::Emulator(version).checks_per_step(0.1);
         let run = |arm| {
             sim::run(
                 &PaperScenario::new(),

@@ -2,7 +2,6 @@
 
 use crate::emulator::{Emulator, EmulatorConfig, Faults};
 use crate::plant::PlantConfig;
-use crate::ur::ControllerVersion;
 use anyhow::{bail, Context};
 use clap::Args;
 use std::net::IpAddr;
@@ -60,11 +59,7 @@ pub struct EmulateUrArgs {
 
 /// Runs the emulator until the duration elapses or the process is interrupted.
 pub fn run(args: EmulateUrArgs) -> anyhow::Result<()> {
-    let version = ControllerVersion::parse(&args.version)?;
-    version.generation()?;
-    if version.major == 1 && version.minor < 8 {
-        bail!("CB2 versions before 1.8 are not emulated (their real-time layout differs)");
-    }
+    let version = crate::emulator::emulated_version(&args.version)?;
     let q: Vec<f64> = args
         .q0
         .split(',')

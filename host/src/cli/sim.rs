@@ -4,7 +4,6 @@ use crate::plot::{figure, Panel, Series};
 use crate::qp_format::QpRecord;
 use crate::scenario::{start_pose, PaperScenario, SampledScenario, Scenario};
 use crate::sim::{run, SimArm, SimOptions, StepRecord};
-use crate::ur::ControllerVersion;
 use anyhow::{bail, Context, Result};
 use clap::Args;
 use indicatif::{ProgressBar, ProgressStyle};
@@ -69,20 +68,13 @@ pub enum ArmChoice {
     InProcess,
 }
 
-/// The simulated arm the arguments ask for, and how often per step it is checked.
-fn sim_arm(args: &SimArgs, ts: f64) -> Result<(SimArm, usize)> {
+/// The simulated arm the arguments ask for.
+fn sim_arm(args: &SimArgs) -> Result<SimArm> {
     match args.arm {
-        ArmChoice::InProcess => Ok((SimArm::InProcess, SimOptions::default().checks_per_step)),
-        ArmChoice::Emulator => {
-            let version = ControllerVersion::parse(&args.ur_version)?;
-            version.generation()?;
-            if version.major == 1 && version.minor < 8 {
-                bail!("CB2 versions before 1.8 are not emulated (their real-time layout differs)");
-            }
-            // One check per state packet the client receives.
-            let checks = (ts * version.stream_hz()).round().max(1.0) as usize;
-            Ok((SimArm::Emulator(version), checks))
-        }
+        ArmChoice::InProcess => Ok(SimArm::InProcess),
+        ArmChoice::Emulator => Ok(SimArm::Emulator(crate::emulator::emulated_version(
+            &args.ur_version,
+        )?)),
     }
 }
 
@@ -130,7 +122,8 @@ pub fn run_cli(args: &SimArgs) -> Result<()> {
         duration,
         ..Default::default()
     };
-    (options.arm, options.checks_per_step) = sim_arm(args, options.mpc.ts)?;
+    options.arm = sim_arm(args)?;
+    options.checks_per_step = options.arm.checks_per_step(options.mpc.ts);
     std::fs::create_dir_all(&args.out)
         .with_context(|| format!("cannot create {}", args.out.display()))?;
     // Ctrl-C ends the run early, and what was simulated is still written.

@@ -36,6 +36,17 @@ pub struct Faults {
     pub loss: f64,
 }
 
+/// The controller version `text` names, if the emulator can emulate it: CB2 from 1.8 (the
+/// real-time layout before 1.8 differs), any CB3 3.x or e-Series 5.x.
+pub fn emulated_version(text: &str) -> anyhow::Result<ControllerVersion> {
+    let version = ControllerVersion::parse(text)?;
+    version.generation()?;
+    if version.major == 1 && version.minor < 8 {
+        anyhow::bail!("CB2 versions before 1.8 are not emulated (their real-time layout differs)");
+    }
+    Ok(version)
+}
+
 /// How the emulator is set up.
 #[derive(Debug, Clone)]
 pub struct EmulatorConfig {

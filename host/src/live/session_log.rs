@@ -177,27 +177,40 @@ impl SessionLog {
     }
 }
 
+/// A session log kept in memory instead of a file: clones share the same bytes, so one
+/// clone goes to [`SessionLog::new`] and another reads what was logged (tests, a UI).
+#[derive(Clone, Default)]
+pub struct MemoryLog(std::sync::Arc<std::sync::Mutex<Vec<u8>>>);
+
+impl MemoryLog {
+    /// Everything logged so far, as text.
+    pub fn text(&self) -> String {
+        let bytes = self.0.lock().unwrap_or_else(|e| e.into_inner());
+        String::from_utf8_lossy(&bytes).into_owned()
+    }
+}
+
+impl Write for MemoryLog {
+    fn write(&mut self, b: &[u8]) -> std::io::Result<usize> {
+        self.0
+            .lock()
+            .unwrap_or_else(|e| e.into_inner())
+            .extend_from_slice(b);
+        Ok(b.len())
+    }
+    fn flush(&mut self) -> std::io::Result<()> {
+        Ok(())
+    }
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;
     use crate::ur::{RobotMode, SafetyMode};
-    use std::sync::{Arc, Mutex};
-
-    #[derive(Clone, Default)]
-    struct Buf(Arc<Mutex<Vec<u8>>>);
-    impl Write for Buf {
-        fn write(&mut self, b: &[u8]) -> std::io::Result<usize> {
-            self.0.lock().unwrap().extend_from_slice(b);
-            Ok(b.len())
-        }
-        fn flush(&mut self) -> std::io::Result<()> {
-            Ok(())
-        }
-    }
 
     #[test]
     fn rows_have_the_sim_columns_then_the_live_ones() {
-        let buf = Buf::default();
+        let buf = MemoryLog::default();
         let config = MpcConfig::paper();
         let mut log = SessionLog::new(Box::new(buf.clone()), &config);
         let q = crate::scenario::start_joints();
@@ -239,7 +252,7 @@ mod tests {
             solve_s: 0.0,
         });
         log.event(0.2, "robot_lost", "robot state unavailable (stale), stop");
-        let text = String::from_utf8(buf.0.lock().unwrap().clone()).unwrap();
+        let text = buf.text();
         let lines: Vec<&str> = text.lines().collect();
         let names: Vec<&str> = lines[0].split(',').collect();
         let sim_names = header(3, 3);

@@ -170,3 +170,51 @@ fn mpc_like_sequence_warm_matches_cold() {
     }
     let _ = Status::Optimal;
 }
+
+/// A hard QP of a wild closed-loop sample (full SQP steps, nearly dependent rows), solved
+/// from the working set the MPC passed: the solver once kept adding rows that rounding made
+/// look independent until the working set outgrew n and the storage (a panic). It must end
+/// with a status, at most n active constraints, and Clarabel's answer when optimal.
+#[test]
+fn a_nearly_dependent_warm_start_stays_within_n_active_constraints() {
+    use teleop_core::mpc::MpcQpSolver;
+    use teleop_core::qp::{ActiveConstraint, WorkingSet};
+    let path = data("mpc_degenerate_warm.jsonl");
+    let text = std::fs::read_to_string(&path).unwrap();
+    let rec = teleop_host::qp_format::parse_line(text.lines().next().unwrap()).unwrap();
+    let json: serde_json::Value = serde_json::from_str(text.lines().next().unwrap()).unwrap();
+    let mut warm = WorkingSet::new();
+    for entry in json["warm"].as_array().unwrap() {
+        let index = entry[1].as_u64().unwrap() as u16;
+        let c = match entry[0].as_str().unwrap() {
+            "LowerBound" => ActiveConstraint::LowerBound(index),
+            "UpperBound" => ActiveConstraint::UpperBound(index),
+            "LowerRow" => ActiveConstraint::LowerRow(index),
+            _ => ActiveConstraint::UpperRow(index),
+        };
+        assert!(warm.push(c));
+    }
+    with_large_stack(move || {
+        let mut solver = Box::new(MpcQpSolver::new());
+        rec.load_into(solver.problem_mut()).unwrap();
+        let status = solver.solve(&Settings::default(), Some(&warm));
+        assert!(solver.working_set().len() <= rec.n);
+        let reference = teleop_tests::qp_ref::clarabel_solve(&rec);
+        match status {
+            Status::Optimal => {
+                let (_, obj) = reference.expect("Clarabel solves what we call optimal");
+                assert!(
+                    relative(solver.objective(), obj) < 1e-6,
+                    "{} vs {obj}",
+                    solver.objective()
+                );
+            }
+            Status::Infeasible => assert!(reference.is_none(), "Clarabel found a solution"),
+            other => panic!("status {other:?}"),
+        }
+        println!(
+            "degenerate warm start: {status:?}, {} active",
+            solver.working_set().len()
+        );
+    });
+}

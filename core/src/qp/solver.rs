@@ -456,8 +456,10 @@ impl<const N: usize, const M: usize> QpSolver<N, M> {
             let mut u_p = 0.0;
             loop {
                 let (r2, n2) = self.factor.split(&mut self.rdir, &mut self.w);
-                let dependent = n2 <= dep2 * (r2 + n2);
                 let q = self.factor.q;
+                // With n active normals the span is everything: whatever rounding leaves
+                // of w is noise (and the storage holds no more than n).
+                let dependent = q >= n || n2 <= dep2 * (r2 + n2);
                 let mut t1 = f64::INFINITY;
                 let mut block = None;
                 for k in 0..q {

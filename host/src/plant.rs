@@ -4,7 +4,9 @@
 //! fine fixed substep, and commanded like a URScript `speedj` stream.
 //!
 //! Per joint i, with commanded speed `v_cmd`, actual speed `v` and the acceleration bound
-//! `a_max = min(accel given with the command, PlantConfig::max_accel)`:
+//! `a_max = a · |Δvᵢ| / max_j |Δv_j|`, where `a = min(accel given with the command,
+//! PlantConfig::max_accel)` is the leading axis's acceleration and Δv the speed changes
+//! the command asks for (speedj's synchronized joints):
 //!
 //! ```text
 //! v_lag = v_cmd + (v − v_cmd)·exp(−h/lag_s)           (exact lag step over h = substep_s)
@@ -51,8 +53,9 @@ impl Default for PlantConfig {
 /// What the servo is doing: following a speed target or stopping.
 #[derive(Debug, Clone, Copy, PartialEq)]
 enum Mode {
-    /// Track these joint speeds (rad/s) through the lag, accelerations within the bound.
-    Speed { target: Joints, accel: f64 },
+    /// Track these joint speeds (rad/s) through the lag, each joint's acceleration within
+    /// its bound (rad/s²).
+    Speed { target: Joints, accel: Joints },
     /// Decelerate every joint to rest at this rate (rad/s²).
     Stop { accel: f64 },
 }
@@ -94,13 +97,19 @@ impl SimulatedUr5 {
         self.config
     }
 
-    /// Command target joint speeds `qd` (rad/s) with acceleration bound `accel` (rad/s²),
-    /// like URScript `speedj(qd, a, ...)`. Replaces the previous command. A non-finite
-    /// target is treated as a stop.
+    /// Command target joint speeds `qd` (rad/s) with acceleration `accel` (rad/s²) of the
+    /// leading axis, like URScript `speedj(qd, a, ...)`: the joint with the largest speed
+    /// change accelerates at `accel`, every other joint at the share of it that its own
+    /// change is of the largest, so all reach their targets together (a straight line in
+    /// joint-speed space). Replaces the previous command. A non-finite target is treated as
+    /// a stop.
     pub fn speedj(&mut self, qd: Joints, accel: f64) {
         let accel = self.clip_accel(accel);
         if qd.iter().all(|v| v.is_finite()) {
-            self.mode = Mode::Speed { target: qd, accel };
+            self.mode = Mode::Speed {
+                target: qd,
+                accel: synchronized_bounds(&(qd - self.qd), accel),
+            };
         } else {
             self.mode = Mode::Stop { accel };
         }
@@ -174,7 +183,7 @@ impl SimulatedUr5 {
                     // Exact step of the lag over h, then the acceleration bound.
                     let decay = (-h / self.config.lag_s).exp();
                     let v_lag = target[i] + (v - target[i]) * decay;
-                    ((v_lag - v) / h).clamp(-accel, accel)
+                    ((v_lag - v) / h).clamp(-accel[i], accel[i])
                 }
                 Mode::Stop { accel } => {
                     // Reach exactly zero without overshoot.
@@ -186,6 +195,18 @@ impl SimulatedUr5 {
             self.qd[i] = v_new;
             self.qdd[i] = a;
         }
+    }
+}
+
+/// Per-joint acceleration bounds (rad/s²) of a `speedj` asking for the speed changes `dv`
+/// (rad/s) at `accel` on the leading axis: `accel · |dvᵢ| / max |dv|` (all `accel` when
+/// nothing changes).
+fn synchronized_bounds(dv: &Joints, accel: f64) -> Joints {
+    let lead = dv.amax();
+    if lead > 0.0 {
+        dv.map(|v| accel * (v.abs() / lead))
+    } else {
+        Joints::repeat(accel)
     }
 }
 
@@ -284,6 +305,32 @@ mod tests {
         p.speedj(Joints::repeat(-3.0), 2.0);
         p.advance(0.5);
         assert!((p.qd()[4] + 1.0).abs() < 1e-9);
+    }
+
+    #[test]
+    fn every_joint_keeps_step_with_the_leading_axis() {
+        // Leading change 2 rad/s at 2 rad/s²: after 0.5 s every joint has covered half of
+        // its own change (the lag asks for more throughout, so the bounds bind).
+        let mut p = arm();
+        let target = Joints::from_row_slice(&[2.0, 1.0, 0.5, 0.0, -1.0, -2.0]);
+        p.speedj(target, 2.0);
+        p.advance(0.5);
+        for i in 0..6 {
+            assert!(
+                (p.qd()[i] - 0.5 * target[i]).abs() < 1e-9,
+                "joint {i}: {} rad/s",
+                p.qd()[i]
+            );
+        }
+        // A new command scales from the speeds at its arrival.
+        p.speedj(Joints::repeat(1.0), 1.0);
+        let changes = Joints::repeat(1.0) - p.qd();
+        p.advance(0.1);
+        let lead = changes.amax();
+        for i in 0..6 {
+            let expect = 1.0 - changes[i] + 0.1 * changes[i] / lead;
+            assert!((p.qd()[i] - expect).abs() < 1e-9, "joint {i}");
+        }
     }
 
     #[test]

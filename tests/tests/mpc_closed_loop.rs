@@ -102,9 +102,8 @@ fn mocap(name: &str) -> SampledScenario {
 }
 
 /// The recorded clips drive the hand far under the table (a hanging arm, scaled ×1.7) and
-/// fast. The table bound checked here is the paper's own experimental figure (0.145 m):
-/// on these clips the lag of the plant lets the arm dip up to about 4 mm below 0.15 m,
-/// short of the 0.148 m met on the case study.
+/// fast; the same figures as on the case study hold (the checks inside the first interval
+/// keep the executed motion from dipping between nodes).
 #[test]
 fn recorded_human_motions_keep_the_constraints() {
     for clip in [
@@ -116,7 +115,7 @@ fn recorded_human_motions_keep_the_constraints() {
         let scenario = mocap(clip);
         let s = simulate(&scenario, scenario.duration());
         print(&s);
-        assert_constraints(&s, 0.145);
+        assert_constraints(&s, 0.148);
     }
 }
 
@@ -367,4 +366,74 @@ fn hard_first_falls_back_to_the_soft_qp_when_the_constraints_cannot_be_met() {
         }
     }
     assert!(softened >= 1, "the soft QP was never needed");
+}
+
+/// The obstacle rows inside the first interval are the linearization, in the first node's
+/// inputs, of every Type-1 and Type-2 margin at the instants Ts·c/(checks + 1): their bound
+/// is the margin on the plan the QP linearizes at, and their coefficients match central
+/// differences of the margin through the forward kinematics along θ(t) = θ₀ + θ̇₀t + u₀t²/2.
+#[test]
+fn first_interval_rows_are_the_linearized_margins_between_the_nodes() {
+    let cfg = MpcConfig::paper();
+    assert!(cfg.interval_checks > 0);
+    let arm = teleop_core::kinematics::Arm::ur5();
+    let n = cfg.horizon;
+    let mut live = Box::new(Mpc::new(cfg.clone()).unwrap());
+    let mut checked = 0;
+    let scenario = mocap("cmu_02_06_bend_scoop_lift.csv");
+    closed_loop(&scenario, 80, |step, _, state, forecast| {
+        if step % 20 == 10 {
+            let u0 = live.plan()[1]; // the first input of the shifted plan
+            let mut probe = live.clone();
+            probe.set_sqp_limits(1, 1e-12);
+            let mut rows = Vec::new();
+            probe.step_observed(state, forecast, &mut |solver| {
+                let p = solver.problem();
+                for r in cfg.rows_per_node() * n..p.m() {
+                    rows.push((p.a[r][..6].to_vec(), p.a[r][6 * n + 1], p.lb_a[r]));
+                }
+            });
+            assert_eq!(rows.len(), cfg.interval_checks * cfg.obstacle_rows());
+            let margins = |u: &teleop_core::types::Joints| {
+                let mut out = Vec::new();
+                for c in 1..=cfg.interval_checks {
+                    let t = cfg.ts * c as f64 / (cfg.interval_checks + 1) as f64;
+                    let theta = state.theta + state.theta_dot * t + u * (0.5 * t * t);
+                    let frames = arm.frames(&theta);
+                    for plane in cfg.planes.iter() {
+                        for point in cfg.type1_points.iter() {
+                            out.push(plane.margin(&point.position(&frames)) - point.radius);
+                        }
+                    }
+                    for e in cfg.ellipsoids.iter() {
+                        for point in cfg.type2_points.iter() {
+                            out.push(e.delta(&point.position(&frames)) - 1.0);
+                        }
+                    }
+                }
+                out
+            };
+            let at_plan = margins(&u0);
+            let h = 1e-6;
+            for (r, (a, slack, lb)) in rows.iter().enumerate() {
+                assert_eq!(*slack, 1.0, "row {r} shares node 1's Cartesian slack");
+                assert!((-lb - at_plan[r]).abs() < 1e-12, "row {r}: bound {lb}");
+                for i in 0..6 {
+                    let mut up = u0;
+                    let mut down = u0;
+                    up[i] += h;
+                    down[i] -= h;
+                    let fd = (margins(&up)[r] - margins(&down)[r]) / (2.0 * h);
+                    assert!(
+                        (fd - a[i]).abs() < 1e-6 * (1.0 + fd.abs()),
+                        "row {r}, input {i}: {} vs {fd}",
+                        a[i]
+                    );
+                }
+            }
+            checked += 1;
+        }
+        live.step(state, forecast).speed_command
+    });
+    assert_eq!(checked, 4);
 }

@@ -52,6 +52,11 @@ pub struct MpcConfig {
     pub ellipsoids: FixedVec<Ellipsoid, MAX_ELLIPSOIDS>,
     /// Test points kept outside every ellipsoid.
     pub type2_points: FixedVec<TestPoint, MAX_TEST_POINTS>,
+    /// Instants inside the first interval (evenly spaced in (0, Ts)) at which the Type-1 and
+    /// Type-2 constraints are imposed too. The robot executes only that interval before the
+    /// next plan, and a test point moving along a curved path can dip past a bound between
+    /// two nodes that both meet it; 0 checks the nodes only.
+    pub interval_checks: usize,
     /// Exact (L1) penalty on each soft-constraint slack; large enough that any plan that can
     /// meet the constraints does.
     pub slack_l1: f64,
@@ -105,6 +110,7 @@ impl MpcConfig {
             type1_points: FixedVec::from_slice(&PAPER_TYPE1_POINTS).expect("fits"),
             ellipsoids,
             type2_points: FixedVec::from_slice(&PAPER_TYPE2_POINTS).expect("fits"),
+            interval_checks: 2,
             slack_l1: 100.0,
             slack_l2: 1.0,
             sqp_iterations: 5,
@@ -124,10 +130,21 @@ impl MpcConfig {
     /// Constraint rows the QP has per horizon node.
     pub fn rows_per_node(&self) -> usize {
         let joint_rows = 2 * NUM_JOINTS + 2 * self.limited_joints().count();
-        let cartesian = self.planes.len() * self.type1_points.len()
-            + self.ellipsoids.len() * self.type2_points.len()
-            + usize::from(self.min_manipulability > 0.0);
+        let cartesian = self.obstacle_rows() + usize::from(self.min_manipulability > 0.0);
         joint_rows + cartesian
+    }
+
+    /// Obstacle constraint rows of one instant: every Type-1 point against every plane,
+    /// every Type-2 point against every ellipsoid.
+    pub fn obstacle_rows(&self) -> usize {
+        self.planes.len() * self.type1_points.len()
+            + self.ellipsoids.len() * self.type2_points.len()
+    }
+
+    /// Constraint rows of the QP: `rows_per_node` for each node, then the obstacle rows of
+    /// the checks inside the first interval.
+    pub fn qp_rows(&self) -> usize {
+        self.rows_per_node() * self.horizon + self.interval_checks * self.obstacle_rows()
     }
 
     /// Checks the numbers; the first problem found is the error.
@@ -174,7 +191,9 @@ impl MpcConfig {
         if !points_ok {
             return Err(ConfigError::TestPoints);
         }
-        if self.rows_per_node() > super::MAX_ROWS_PER_NODE {
+        if self.rows_per_node() > super::MAX_ROWS_PER_NODE
+            || self.interval_checks * self.obstacle_rows() > super::MAX_ROWS_PER_NODE
+        {
             return Err(ConfigError::TooManyConstraints);
         }
         Ok(())
@@ -206,7 +225,8 @@ pub enum ConfigError {
     Sqp,
     /// A test point has a bad frame, offset or radius.
     TestPoints,
-    /// More constraints per node than the fixed storage holds.
+    /// More constraints per node, or checks inside the first interval, than the fixed
+    /// storage holds.
     TooManyConstraints,
 }
 

@@ -7,7 +7,7 @@
 use super::config::MpcConfig;
 use crate::forecast::Pose;
 use crate::kinematics::quaternion::align_sign;
-use crate::kinematics::{ur_manipulability, Arm};
+use crate::kinematics::{ur_manipulability, Arm, JointFrames};
 use crate::types::{Joints, NUM_JOINTS};
 
 /// Merit of the acceleration plan `plan` (rad/s², node 0 first; `cfg.horizon` entries)
@@ -26,6 +26,15 @@ pub fn merit(
         let v = v.max(0.0);
         cfg.slack_l1 * v + 0.5 * cfg.slack_l2 * v * v
     };
+    // The obstacle checks inside the first interval count with node 1's Cartesian group.
+    let mut interval_violation = 0.0f64;
+    if let Some(u0) = plan.first() {
+        for check in 1..=cfg.interval_checks {
+            let t = ts * check as f64 / (cfg.interval_checks + 1) as f64;
+            let frames = arm.frames(&(theta + theta_dot * t + u0 * (0.5 * t * t)));
+            interval_violation = interval_violation.max(obstacle_violation(cfg, &frames));
+        }
+    }
     let mut theta = *theta;
     let mut theta_dot = *theta_dot;
     let mut total = 0.0;
@@ -54,19 +63,8 @@ pub fn merit(
                 .max(theta[i] - cfg.joint_upper[i])
                 .max(cfg.joint_lower[i] - theta[i]);
         }
-        let mut cartesian_violation = 0.0f64;
-        for plane in cfg.planes.iter() {
-            for point in cfg.type1_points.iter() {
-                let margin = plane.margin(&point.position(&frames)) - point.radius;
-                cartesian_violation = cartesian_violation.max(-margin);
-            }
-        }
-        for ellipsoid in cfg.ellipsoids.iter() {
-            for point in cfg.type2_points.iter() {
-                let delta = ellipsoid.delta(&point.position(&frames));
-                cartesian_violation = cartesian_violation.max(1.0 - delta);
-            }
-        }
+        let mut cartesian_violation = obstacle_violation(cfg, &frames).max(interval_violation);
+        interval_violation = 0.0;
         if cfg.min_manipulability > 0.0 {
             let det = libm::fabs(ur_manipulability(&cfg.dh, &frames).det);
             cartesian_violation = cartesian_violation.max(cfg.min_manipulability - det);
@@ -74,4 +72,22 @@ pub fn merit(
         total += penalty(joint_violation) + penalty(cartesian_violation);
     }
     total
+}
+
+/// The largest violation of a Type-1 or Type-2 constraint by the test points in `frames`
+/// (m for planes, δ units for ellipsoids; ≤ 0 when all hold).
+fn obstacle_violation(cfg: &MpcConfig, frames: &JointFrames) -> f64 {
+    let mut violation = f64::NEG_INFINITY;
+    for plane in cfg.planes.iter() {
+        for point in cfg.type1_points.iter() {
+            let margin = plane.margin(&point.position(frames)) - point.radius;
+            violation = violation.max(-margin);
+        }
+    }
+    for ellipsoid in cfg.ellipsoids.iter() {
+        for point in cfg.type2_points.iter() {
+            violation = violation.max(1.0 - ellipsoid.delta(&point.position(frames)));
+        }
+    }
+    violation
 }

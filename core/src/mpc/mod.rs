@@ -14,7 +14,11 @@
 //!
 //! **Constraints.** Hard: |u| ≤ u_max (variable bounds). Soft, at every node: joint speeds,
 //! joint limits (rows exact in u), and linearized Type-1 planes, Type-2 ellipsoids and the
-//! manipulability |det J| ≥ ω̃. Softening uses two slack variables per node, one for the
+//! manipulability |det J| ≥ ω̃. The planes and ellipsoids are also imposed at
+//! `interval_checks` instants inside the first interval, the only one the robot executes
+//! before the next plan: a test point swinging along an arc between two nodes that meet a
+//! bound can dip past it in between (these rows reach u₀ only, with node 1's slack; they
+//! sit after the node rows). Softening uses two slack variables per node, one for the
 //! joint rows (rad, rad/s) and one for the Cartesian rows (m, δ, m²), with an exact L1
 //! penalty plus a small quadratic one: whenever a plan meeting every constraint exists, the
 //! optimum meets them exactly; otherwise it violates them as little as the penalty allows.
@@ -53,8 +57,9 @@ pub const MAX_ROWS_PER_NODE: usize = 24;
 const SLACKS_PER_NODE: usize = 2;
 /// QP capacity: variables (inputs and slacks of the longest horizon).
 pub const QP_VARIABLES: usize = (NUM_JOINTS + SLACKS_PER_NODE) * MAX_HORIZON;
-/// QP capacity: rows.
-pub const QP_ROWS: usize = MAX_ROWS_PER_NODE * MAX_HORIZON;
+/// QP capacity: rows (those of every node, and as many again for the checks inside the
+/// first interval).
+pub const QP_ROWS: usize = MAX_ROWS_PER_NODE * (MAX_HORIZON + 1);
 
 /// The QP solver instantiation the MPC uses.
 pub type MpcQpSolver = QpSolver<QP_VARIABLES, QP_ROWS>;
@@ -249,6 +254,18 @@ impl Mpc {
         self.slacks
             .copy_within(SLACKS_PER_NODE..SLACKS_PER_NODE * n, 0);
         let rows = self.config.rows_per_node();
+        let node_rows = rows * n;
+        // A node's row moves to the node before; the first node's rows leave the plan. The
+        // checks inside the first interval keep their rows (the new first interval is the
+        // old second one, so the same obstacles are the likely active ones).
+        let shift_row = |r: u16| {
+            let r = r as usize;
+            if r >= node_rows {
+                Some(r as u16)
+            } else {
+                r.checked_sub(rows).map(|r| r as u16)
+            }
+        };
         let slack0 = NUM_JOINTS * n;
         let mut shifted = WorkingSet::new();
         for c in self.working_set.as_slice() {
@@ -259,12 +276,8 @@ impl Mpc {
                 ActiveConstraint::UpperBound(j) => {
                     shift_variable(j, slack0).map(ActiveConstraint::UpperBound)
                 }
-                ActiveConstraint::LowerRow(r) => (r as usize)
-                    .checked_sub(rows)
-                    .map(|r| ActiveConstraint::LowerRow(r as u16)),
-                ActiveConstraint::UpperRow(r) => (r as usize)
-                    .checked_sub(rows)
-                    .map(|r| ActiveConstraint::UpperRow(r as u16)),
+                ActiveConstraint::LowerRow(r) => shift_row(r).map(ActiveConstraint::LowerRow),
+                ActiveConstraint::UpperRow(r) => shift_row(r).map(ActiveConstraint::UpperRow),
             };
             if let Some(m) = moved {
                 shifted.push(m);
@@ -411,7 +424,7 @@ impl Mpc {
         x0[nu..nu + SLACKS_PER_NODE * n].copy_from_slice(&self.slacks[..SLACKS_PER_NODE * n]);
         let modulus = self.config.weight_accel.min(self.config.slack_l2);
         let nv = nu + SLACKS_PER_NODE * n;
-        let m = self.config.rows_per_node() * n;
+        let m = self.config.qp_rows();
         self.solver.distance_bound(
             &x0[..nv],
             &self.qp_lambda_bounds[..nv],
@@ -439,7 +452,7 @@ impl Mpc {
         let n = self.config.horizon;
         let nu = NUM_JOINTS * n;
         let nv = nu + SLACKS_PER_NODE * n;
-        let m = self.config.rows_per_node() * n;
+        let m = self.config.qp_rows();
         let mut iterations = 0;
         if self.config.hard_qp_first {
             let _ = self.solver.set_dims(nu, m);
@@ -576,8 +589,7 @@ impl Mpc {
         let ts = cfg.ts;
         let nu = NUM_JOINTS * n;
         let nv = nu + SLACKS_PER_NODE * n;
-        let rows_per_node = cfg.rows_per_node();
-        let m = rows_per_node * n;
+        let m = cfg.qp_rows();
         // Sizes were validated against the capacity when the configuration was accepted.
         let _ = self.solver.set_dims(nv, m);
         let coeff = |steps: usize| ts * ts * (steps as f64 - 0.5);
@@ -707,6 +719,42 @@ impl Mpc {
                 let sign = if man.det < 0.0 { -1.0 } else { 1.0 };
                 let margin = sign * man.det - cfg.min_manipulability;
                 cartesian_row(&(man.gradient * sign), margin, &mut row);
+            }
+        }
+        debug_assert_eq!(row, cfg.rows_per_node() * n);
+
+        // The obstacle rows inside the first interval: θ(t) = θ₀ + θ̇₀t + u₀t²/2 there, so
+        // a row reaches the first node's inputs with coefficient t²/2, and shares node 1's
+        // Cartesian slack.
+        let slack_cart = nu + 1;
+        for check in 1..=cfg.interval_checks {
+            let t = ts * check as f64 / (cfg.interval_checks + 1) as f64;
+            let c = 0.5 * t * t;
+            let theta_t = state.theta + state.theta_dot * t + self.plan[0] * c;
+            let frames = self.arm.frames(&theta_t);
+            let mut obstacle_row = |gradient: &Joints, margin: f64| {
+                let a = &mut qp.a[row];
+                for i in 0..NUM_JOINTS {
+                    a[i] = if structural { 1.0 } else { c * gradient[i] };
+                }
+                a[slack_cart] = 1.0;
+                qp.lb_a[row] = -margin;
+                qp.ub_a[row] = f64::INFINITY;
+                row += 1;
+            };
+            for plane in cfg.planes.iter() {
+                for point in cfg.type1_points.iter() {
+                    let (pos, pj) = point.position_and_jacobian(&frames);
+                    let margin = plane.margin(&pos) - point.radius;
+                    obstacle_row(&-(pj.transpose() * plane.normal()), margin);
+                }
+            }
+            for ellipsoid in cfg.ellipsoids.iter() {
+                for point in cfg.type2_points.iter() {
+                    let (pos, pj) = point.position_and_jacobian(&frames);
+                    let margin = ellipsoid.delta(&pos) - 1.0;
+                    obstacle_row(&(pj.transpose() * ellipsoid.delta_gradient(&pos)), margin);
+                }
             }
         }
         debug_assert_eq!(row, m);

@@ -78,6 +78,7 @@ pub fn mpc_config(c: &LiveConfig) -> Result<MpcConfig, ConfigError> {
         type1_points: points("type1_points", &c.type1_points)?,
         ellipsoids,
         type2_points: points("type2_points", &c.type2_points)?,
+        interval_checks: MpcConfig::paper().interval_checks,
         slack_l1: c.solver.slack_l1,
         slack_l2: c.solver.slack_l2,
         sqp_iterations: c.control.sqp_iterations,

@@ -303,9 +303,12 @@ fn hard_first_qps_give_the_soft_qps_plans() {
         Box::new(mocap("cmu_02_06_bend_scoop_lift.csv")),
     ];
     for scenario in &scenarios {
-        let mut soft_cfg = MpcConfig::paper();
+        // Without the work budget: it may cut the two formulations' SQP steps differently.
+        let mut hard_cfg = MpcConfig::paper();
+        hard_cfg.qp_budget = 0;
+        let mut soft_cfg = hard_cfg.clone();
         soft_cfg.hard_qp_first = false;
-        let mut hard_first = Box::new(Mpc::new(MpcConfig::paper()).unwrap());
+        let mut hard_first = Box::new(Mpc::new(hard_cfg).unwrap());
         let mut soft = Box::new(Mpc::new(soft_cfg).unwrap());
         let mut worst = 0.0f64;
         let steps = (scenario.duration().min(30.0) / 0.1) as usize;
@@ -436,4 +439,33 @@ fn first_interval_rows_are_the_linearized_margins_between_the_nodes() {
         live.step(state, forecast).speed_command
     });
     assert_eq!(checked, 4);
+}
+
+/// The sample's QP work budget bounds the working-set changes of every sample, SQP steps
+/// and hard-first attempts together, and the samples it cut say so; the plans stay usable
+/// (no failed step) on a recorded motion whose hardest samples need more.
+#[test]
+fn the_work_budget_bounds_every_sample() {
+    let scenario = mocap("cmu_02_10_wash_self.csv");
+    let mut options = SimOptions {
+        duration: 6.0,
+        ..Default::default()
+    };
+    options.mpc.qp_budget = 40;
+    let mut most = 0;
+    let mut cut = 0;
+    let result = run(
+        &scenario,
+        &options,
+        |r| {
+            most = most.max(r.qp_iterations);
+            cut += usize::from(r.status == "work_budget");
+        },
+        &mut |_| {},
+    )
+    .unwrap();
+    println!("budget 40: most QP iterations of a sample {most}, {cut} samples cut");
+    assert!(most <= 40, "a sample spent {most}");
+    assert!(cut > 0, "the budget never bound");
+    assert_eq!(result.summary.failed_steps, 0);
 }

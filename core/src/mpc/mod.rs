@@ -36,7 +36,8 @@
 //! plans when the reference pulls the arm hard against a curved constraint. The loop exits
 //! early when the QP's step is below `sqp_tolerance`, or when the next QP's step is
 //! certified below it from the last multipliers without solving that QP
-//! ([`QpSolver::distance_bound`]). No inverse kinematics anywhere: the
+//! ([`QpSolver::distance_bound`]), or when the sample's QP work budget is spent
+//! ([`MpcConfig::qp_budget`]: it bounds the worst-case time of a sample). No inverse kinematics anywhere: the
 //! optimizer works on joint angles.
 
 pub mod config;
@@ -87,6 +88,9 @@ pub enum MpcStatus {
     SqpIterationLimit,
     /// A QP hit its iteration cap; its best iterate was used.
     QpIterationLimit,
+    /// The sample's QP work budget ([`MpcConfig::qp_budget`]) ran out: the plan is the
+    /// last iterate (at least one SQP step was taken).
+    WorkBudget,
     /// A QP was reported infeasible (cannot happen with soft constraints unless the data
     /// is broken); the previous plan was kept.
     QpInfeasible,
@@ -103,6 +107,7 @@ impl MpcStatus {
             MpcStatus::Converged => "converged",
             MpcStatus::SqpIterationLimit => "sqp_iteration_limit",
             MpcStatus::QpIterationLimit => "qp_iteration_limit",
+            MpcStatus::WorkBudget => "work_budget",
             MpcStatus::QpInfeasible => "qp_infeasible",
             MpcStatus::QpNumericalFailure => "qp_numerical_failure",
             MpcStatus::InvalidInput => "invalid_input",
@@ -113,7 +118,10 @@ impl MpcStatus {
     pub fn is_ok(self) -> bool {
         matches!(
             self,
-            MpcStatus::Converged | MpcStatus::SqpIterationLimit | MpcStatus::QpIterationLimit
+            MpcStatus::Converged
+                | MpcStatus::SqpIterationLimit
+                | MpcStatus::QpIterationLimit
+                | MpcStatus::WorkBudget
         )
     }
 }
@@ -171,6 +179,8 @@ pub struct Mpc {
     plan: [Joints; MAX_HORIZON],
     slacks: [f64; SLACKS_PER_NODE * MAX_HORIZON],
     has_plan: bool,
+    /// A soft QP was solved in this sample: later SQP steps skip the hard attempt.
+    soft_this_sample: bool,
     working_set: WorkingSet<QP_VARIABLES>,
     nodes: [Node; MAX_HORIZON],
     solver: MpcQpSolver,
@@ -195,6 +205,7 @@ impl Mpc {
             plan: [Joints::zeros(); MAX_HORIZON],
             slacks: [0.0; SLACKS_PER_NODE * MAX_HORIZON],
             has_plan: false,
+            soft_this_sample: false,
             working_set: WorkingSet::new(),
             nodes: [Node::ZERO; MAX_HORIZON],
             solver: QpSolver::new(),
@@ -307,6 +318,7 @@ impl Mpc {
             self.shift();
         }
         self.has_plan = true;
+        self.soft_this_sample = false;
         let finite_state = state
             .theta
             .iter()
@@ -345,14 +357,22 @@ impl Mpc {
             &self.plan[..n],
         );
         let iterations = self.config.sqp_iterations;
+        let budget = match self.config.qp_budget {
+            0 => u32::MAX,
+            b => b,
+        };
         let mut built = false;
         for iteration in 0..iterations {
+            if report.qp_iterations >= budget {
+                report.status = MpcStatus::WorkBudget;
+                break;
+            }
             if !built {
                 self.build_qp(state, &forecast[..n]);
             }
             built = false;
             let warm = self.working_set.clone();
-            let (qp_status, its) = self.solve_qp(&warm, on_qp);
+            let (qp_status, its) = self.solve_qp(&warm, budget - report.qp_iterations, on_qp);
             report.sqp_iterations += 1;
             report.qp_iterations += its;
             report.qp_iterations_max = report.qp_iterations_max.max(its);
@@ -443,34 +463,63 @@ impl Mpc {
     /// multiplier μ_s = L1 − Σ_r λ_r a_rs (the rows sharing it; H does not couple slacks
     /// and inputs) is non-negative, i.e. no group's multipliers outweigh the L1 penalty.
     /// Only when the hard QP is infeasible or a μ_s is negative is the soft QP solved. The
-    /// hard QP has a quarter fewer variables and none of the slack bounds.
+    /// hard QP has a quarter fewer variables and none of the slack bounds. Both together
+    /// spend at most `budget` QP iterations.
     fn solve_qp(
         &mut self,
         warm: &WorkingSet<QP_VARIABLES>,
+        budget: u32,
         on_qp: &mut dyn FnMut(&MpcQpSolver),
     ) -> (QpStatus, u32) {
         let n = self.config.horizon;
         let nu = NUM_JOINTS * n;
         let nv = nu + SLACKS_PER_NODE * n;
         let m = self.config.qp_rows();
+        let mut settings = self.config.qp;
+        settings.max_iterations = settings.max_iterations.min(budget);
         let mut iterations = 0;
-        if self.config.hard_qp_first {
+        // The soft QP's start: the given set, or the hard QP's own active set when that is
+        // the better guess (below).
+        let mut soft_start = None;
+        if self.config.hard_qp_first && !self.soft_this_sample {
             let _ = self.solver.set_dims(nu, m);
-            let status = self.solver.solve(&self.config.qp, Some(warm));
+            let status = self.solver.solve(&settings, Some(warm));
             on_qp(&self.solver);
             iterations += self.solver.iterations();
-            if status == QpStatus::Optimal && self.take_hard_solution(nu, nv, m) {
-                return (status, iterations);
+            match status {
+                QpStatus::Optimal => {
+                    if self.take_hard_solution(nu, nv, m, false) {
+                        return (status, iterations);
+                    }
+                    // Unless the given set came from a soft QP (it then holds slack
+                    // bounds and suits the soft QP better), start from the hard optimum's.
+                    let from_soft = warm
+                        .as_slice()
+                        .iter()
+                        .any(|c| matches!(c, ActiveConstraint::LowerBound(j) if *j as usize >= nu));
+                    if !from_soft {
+                        soft_start = Some(self.solver.working_set().clone());
+                    }
+                }
+                QpStatus::IterationLimit => {
+                    // The budget is spent: the hard iterate, slacks at zero.
+                    self.take_hard_solution(nu, nv, m, true);
+                    return (status, iterations);
+                }
+                _ => {}
             }
             let _ = self.solver.set_dims(nv, m);
+            settings.max_iterations = settings.max_iterations.saturating_sub(iterations);
         }
-        // The soft QP, warm-started with every slack at its bound (a hard attempt's set
-        // has none; entries already present are skipped).
-        let mut soft_warm = warm.clone();
+        // The soft QP, warm-started with every slack at its bound (entries already present
+        // are skipped). Once a sample needed it, its later SQP steps go to it directly: the
+        // hard attempt would most likely be rejected again.
+        self.soft_this_sample = true;
+        let mut soft_warm = soft_start.unwrap_or_else(|| warm.clone());
         for j in nu..nv {
             soft_warm.push(ActiveConstraint::LowerBound(j as u16));
         }
-        let status = self.solver.solve(&self.config.qp, Some(&soft_warm));
+        let status = self.solver.solve(&settings, Some(&soft_warm));
         on_qp(&self.solver);
         iterations += self.solver.iterations();
         self.qp_step[..nv].copy_from_slice(self.solver.x());
@@ -480,8 +529,9 @@ impl Mpc {
     }
 
     /// Takes the hard QP's solution as the soft QP's if every slack's bound multiplier is
-    /// non-negative (see [`Mpc::solve_qp`]); false otherwise.
-    fn take_hard_solution(&mut self, nu: usize, nv: usize, m: usize) -> bool {
+    /// non-negative (see [`Mpc::solve_qp`]), or in any case with `always`; false when not
+    /// taken.
+    fn take_hard_solution(&mut self, nu: usize, nv: usize, m: usize, always: bool) -> bool {
         let p = self.solver.problem();
         let lambda_rows = self.solver.lambda_rows();
         let tolerance = self.config.qp.dual_tolerance * (1.0 + self.config.slack_l1);
@@ -494,7 +544,7 @@ impl Mpc {
                 }
             }
         }
-        if mu[nu..nv].iter().any(|&v| v < -tolerance) {
+        if !always && mu[nu..nv].iter().any(|&v| v < -tolerance) {
             return false;
         }
         self.qp_step[..nu].copy_from_slice(self.solver.x());

@@ -85,6 +85,7 @@ pub fn mpc_config(c: &LiveConfig) -> Result<MpcConfig, ConfigError> {
         sqp_tolerance: c.solver.sqp_tolerance,
         max_step_halvings: MpcConfig::paper().max_step_halvings,
         hard_qp_first: MpcConfig::paper().hard_qp_first,
+        qp_budget: MpcConfig::paper().qp_budget,
         qp: Settings {
             max_iterations: c.solver.qp_max_iterations,
             ..Settings::DEFAULT

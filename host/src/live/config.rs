@@ -120,6 +120,12 @@ pub struct SolverSection {
     pub sqp_tolerance: f64,
     /// Cap on QP working-set changes per SQP step.
     pub qp_max_iterations: u32,
+    /// Cap on the QP working-set changes of one sample, all SQP steps together (0: none);
+    /// bounds the worst-case time of a sample.
+    pub qp_budget: u32,
+    /// Instants inside the first interval at which the table and case constraints are
+    /// imposed too (besides the nodes).
+    pub interval_checks: usize,
 }
 
 impl Default for SolverSection {
@@ -129,6 +135,8 @@ impl Default for SolverSection {
             slack_l2: 1.0,
             sqp_tolerance: 1e-3,
             qp_max_iterations: 5000,
+            qp_budget: 160,
+            interval_checks: 2,
         }
     }
 }
@@ -436,6 +444,13 @@ impl LiveConfig {
                 "solver.qp_max_iterations",
                 sv.qp_max_iterations,
                 "must be at least 1",
+            ));
+        }
+        if sv.interval_checks > 4 {
+            return Err(bad(
+                "solver.interval_checks",
+                sv.interval_checks,
+                "must be 0..=4",
             ));
         }
         let m = &self.mapping;

@@ -78,14 +78,14 @@ pub fn mpc_config(c: &LiveConfig) -> Result<MpcConfig, ConfigError> {
         type1_points: points("type1_points", &c.type1_points)?,
         ellipsoids,
         type2_points: points("type2_points", &c.type2_points)?,
-        interval_checks: MpcConfig::paper().interval_checks,
+        interval_checks: c.solver.interval_checks,
         slack_l1: c.solver.slack_l1,
         slack_l2: c.solver.slack_l2,
         sqp_iterations: c.control.sqp_iterations,
         sqp_tolerance: c.solver.sqp_tolerance,
         max_step_halvings: MpcConfig::paper().max_step_halvings,
         hard_qp_first: MpcConfig::paper().hard_qp_first,
-        qp_budget: MpcConfig::paper().qp_budget,
+        qp_budget: c.solver.qp_budget,
         qp: Settings {
             max_iterations: c.solver.qp_max_iterations,
             ..Settings::DEFAULT
@@ -131,6 +131,8 @@ mod tests {
         assert_eq!(a.sqp_iterations, b.sqp_iterations);
         assert_eq!(a.sqp_tolerance, b.sqp_tolerance);
         assert_eq!(a.qp, b.qp);
+        assert_eq!(a.qp_budget, b.qp_budget);
+        assert_eq!(a.interval_checks, b.interval_checks);
     }
 
     #[test]

@@ -34,11 +34,9 @@
 //! merit of the nonlinear problem ([`merit`]), else halved until it does (at most
 //! `max_step_halvings` times): full Gauss–Newton steps can otherwise cycle between two
 //! plans when the reference pulls the arm hard against a curved constraint. The loop exits
-//! early when the QP's step is below `sqp_tolerance`, or when the next QP's step is
-//! certified below it from the last multipliers without solving that QP
-//! ([`QpSolver::distance_bound`]), or when the sample's QP work budget is spent
-//! ([`MpcConfig::qp_budget`]: it bounds the worst-case time of a sample). No inverse kinematics anywhere: the
-//! optimizer works on joint angles.
+//! early when the QP's step is below `sqp_tolerance`, or when the sample's QP work budget
+//! is spent ([`MpcConfig::qp_budget`]: it bounds the worst-case time of a sample). No
+//! inverse kinematics anywhere: the optimizer works on joint angles.
 
 pub mod config;
 pub mod merit;
@@ -64,10 +62,6 @@ pub const QP_ROWS: usize = MAX_ROWS_PER_NODE * (MAX_HORIZON + 1);
 
 /// The QP solver instantiation the MPC uses.
 pub type MpcQpSolver = QpSolver<QP_VARIABLES, QP_ROWS>;
-
-/// The certified early exit is tried after steps shorter than this many times the SQP
-/// tolerance (longer ones are never followed by a step below it in practice).
-const CERTIFY_WITHIN: f64 = 100.0;
 
 /// The measured robot state at the start of a sample.
 #[derive(Clone, Copy, Debug, PartialEq)]
@@ -187,9 +181,6 @@ pub struct Mpc {
     /// The last accepted QP solution in the full (soft) variables: input changes, then
     /// absolute slacks.
     qp_step: [f64; QP_VARIABLES],
-    /// Its multipliers in the full variables (bounds, then rows), for the certified exit.
-    qp_lambda_bounds: [f64; QP_VARIABLES],
-    qp_lambda_rows: [f64; QP_ROWS],
     /// The solver holds the rows' sparsity (see [`Mpc::build_qp`]).
     row_pattern_scanned: bool,
 }
@@ -210,8 +201,6 @@ impl Mpc {
             nodes: [Node::ZERO; MAX_HORIZON],
             solver: QpSolver::new(),
             qp_step: [0.0; QP_VARIABLES],
-            qp_lambda_bounds: [0.0; QP_VARIABLES],
-            qp_lambda_rows: [0.0; QP_ROWS],
             row_pattern_scanned: false,
         })
     }
@@ -361,16 +350,12 @@ impl Mpc {
             0 => u32::MAX,
             b => b,
         };
-        let mut built = false;
-        for iteration in 0..iterations {
+        for _ in 0..iterations {
             if report.qp_iterations >= budget {
                 report.status = MpcStatus::WorkBudget;
                 break;
             }
-            if !built {
-                self.build_qp(state, &forecast[..n]);
-            }
-            built = false;
+            self.build_qp(state, &forecast[..n]);
             let warm = self.working_set.clone();
             let (qp_status, its) = self.solve_qp(&warm, budget - report.qp_iterations, on_qp);
             report.sqp_iterations += 1;
@@ -403,22 +388,6 @@ impl Mpc {
                 report.status = MpcStatus::Converged;
                 break;
             }
-            if iteration + 1 < iterations {
-                // Linearize at the new plan (the next QP needs it anyway) and skip that QP
-                // when its step is certified below the tolerance already. Only worth trying
-                // once this step was within a factor of the tolerance: Gauss–Newton shrinks
-                // steps geometrically at best, so after a large one the next is not small.
-                self.build_qp(state, &forecast[..n]);
-                built = true;
-                let near = step * alpha < CERTIFY_WITHIN * self.config.sqp_tolerance;
-                if let Some(bound) = near.then(|| self.certified_next_step()).flatten() {
-                    if bound < self.config.sqp_tolerance {
-                        report.last_step = bound;
-                        report.status = MpcStatus::Converged;
-                        break;
-                    }
-                }
-            }
         }
         report.max_slack = self.slacks[..SLACKS_PER_NODE * n]
             .iter()
@@ -430,28 +399,6 @@ impl Mpc {
     fn finish(&self, state: &RobotState, report: &mut StepReport) {
         report.accel = self.plan[0];
         report.speed_command = state.theta_dot + self.plan[0] * self.config.ts;
-    }
-
-    /// A bound on the step the QP now in storage would take (its distance from "no change
-    /// of plan, slacks as they are"), certified by [`QpSolver::distance_bound`] with the
-    /// last QP's multipliers and H's smallest eigenvalue, at least min(w_u, slack L2): the
-    /// Hessian is w_u·I plus positive semidefinite terms on the inputs and the slack L2
-    /// weight on the slacks.
-    fn certified_next_step(&mut self) -> Option<f64> {
-        let n = self.config.horizon;
-        let nu = NUM_JOINTS * n;
-        let mut x0 = [0.0; QP_VARIABLES];
-        x0[nu..nu + SLACKS_PER_NODE * n].copy_from_slice(&self.slacks[..SLACKS_PER_NODE * n]);
-        let modulus = self.config.weight_accel.min(self.config.slack_l2);
-        let nv = nu + SLACKS_PER_NODE * n;
-        let m = self.config.qp_rows();
-        self.solver.distance_bound(
-            &x0[..nv],
-            &self.qp_lambda_bounds[..nv],
-            &self.qp_lambda_rows[..m],
-            modulus,
-            &self.config.qp,
-        )
     }
 
     /// Solves the QP in storage (as [`Mpc::build_qp`] left it) into `qp_step` and the
@@ -523,8 +470,6 @@ impl Mpc {
         on_qp(&self.solver);
         iterations += self.solver.iterations();
         self.qp_step[..nv].copy_from_slice(self.solver.x());
-        self.qp_lambda_bounds[..nv].copy_from_slice(self.solver.lambda_bounds());
-        self.qp_lambda_rows[..m].copy_from_slice(self.solver.lambda_rows());
         (status, iterations)
     }
 
@@ -549,11 +494,6 @@ impl Mpc {
         }
         self.qp_step[..nu].copy_from_slice(self.solver.x());
         self.qp_step[nu..nv].fill(0.0);
-        self.qp_lambda_bounds[..nu].copy_from_slice(self.solver.lambda_bounds());
-        for (l, m) in self.qp_lambda_bounds[nu..nv].iter_mut().zip(&mu[nu..nv]) {
-            *l = m.max(0.0);
-        }
-        self.qp_lambda_rows[..m].copy_from_slice(lambda_rows);
         true
     }
 

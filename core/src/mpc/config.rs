@@ -15,6 +15,8 @@ pub const MAX_HORIZON: usize = 12;
 pub const MAX_TEST_POINTS: usize = 4;
 /// Most Type-1 planes.
 pub const MAX_PLANES: usize = 4;
+/// Most checks inside the first interval ([`MpcConfig::interval_checks`]).
+pub const MAX_INTERVAL_CHECKS: usize = 4;
 /// Most Type-2 obstacles.
 pub const MAX_ELLIPSOIDS: usize = 2;
 
@@ -198,6 +200,7 @@ impl MpcConfig {
             return Err(ConfigError::TestPoints);
         }
         if self.rows_per_node() > super::MAX_ROWS_PER_NODE
+            || self.interval_checks > MAX_INTERVAL_CHECKS
             || self.interval_checks * self.obstacle_rows() > super::MAX_ROWS_PER_NODE
         {
             return Err(ConfigError::TooManyConstraints);

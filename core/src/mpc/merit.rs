@@ -21,6 +21,20 @@ pub fn merit(
     forecast: &[Pose],
     plan: &[Joints],
 ) -> f64 {
+    merit_seeing_frames(cfg, arm, theta, theta_dot, forecast, plan, &mut |_, _| {})
+}
+
+/// [`merit`], handing `seen` the forward kinematics it evaluates: index k − 1 for node k
+/// (k = 1..=N), then N + c − 1 for the c-th check inside the first interval.
+pub fn merit_seeing_frames(
+    cfg: &MpcConfig,
+    arm: &Arm,
+    theta: &Joints,
+    theta_dot: &Joints,
+    forecast: &[Pose],
+    plan: &[Joints],
+    seen: &mut dyn FnMut(usize, &JointFrames),
+) -> f64 {
     let ts = cfg.ts;
     let penalty = |v: f64| {
         let v = v.max(0.0);
@@ -32,19 +46,21 @@ pub fn merit(
         for check in 1..=cfg.interval_checks {
             let t = ts * check as f64 / (cfg.interval_checks + 1) as f64;
             let frames = arm.frames(&(theta + theta_dot * t + u0 * (0.5 * t * t)));
+            seen(plan.len() + check - 1, &frames);
             interval_violation = interval_violation.max(obstacle_violation(cfg, &frames));
         }
     }
     let mut theta = *theta;
     let mut theta_dot = *theta_dot;
     let mut total = 0.0;
-    for (u, reference) in plan.iter().zip(forecast) {
+    for (k, (u, reference)) in plan.iter().zip(forecast).enumerate() {
         theta += theta_dot * ts + u * (0.5 * ts * ts);
         theta_dot += u * ts;
         total += 0.5
             * (cfg.weight_speed * theta_dot.norm_squared() + cfg.weight_accel * u.norm_squared());
 
         let frames = arm.frames(&theta);
+        seen(k, &frames);
         let p = frames.ee_position();
         let q = align_sign(&frames.ee_quaternion(), &reference.orientation);
         for a in 0..3 {

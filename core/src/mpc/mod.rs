@@ -41,11 +41,11 @@
 pub mod config;
 pub mod merit;
 
-pub use config::{ConfigError, Forecast, MpcConfig, MAX_HORIZON};
+pub use config::{ConfigError, Forecast, MpcConfig, MAX_HORIZON, MAX_INTERVAL_CHECKS};
 
 use crate::forecast::Pose;
 use crate::kinematics::quaternion::align_sign;
-use crate::kinematics::{ur_manipulability, Arm};
+use crate::kinematics::{ur_manipulability, Arm, JointFrames};
 use crate::qp::{ActiveConstraint, QpSolver, Status as QpStatus, WorkingSet};
 use crate::types::{Joints, NUM_JOINTS};
 use nalgebra::SMatrix;
@@ -183,13 +183,24 @@ pub struct Mpc {
     qp_step: [f64; QP_VARIABLES],
     /// The solver holds the rows' sparsity (see [`Mpc::build_qp`]).
     row_pattern_scanned: bool,
+    /// Forward kinematics along a plan, two buffers: `kinematics[current]` holds those of
+    /// the plan the next QP linearizes at while `kinematics_valid` (nodes 1..=N, then the
+    /// checks inside the first interval), as the merit evaluated them; the other buffer
+    /// receives a line search's trial.
+    kinematics: [[JointFrames; FRAME_SLOTS]; 2],
+    current: usize,
+    kinematics_valid: bool,
 }
+
+/// Forward kinematics one plan needs: its nodes and the checks inside the first interval.
+const FRAME_SLOTS: usize = MAX_HORIZON + MAX_INTERVAL_CHECKS;
 
 impl Mpc {
     /// A controller for a validated configuration.
     pub fn new(config: MpcConfig) -> Result<Self, ConfigError> {
         config.validate()?;
         let arm = Arm::new(config.dh).map_err(|_| ConfigError::Kinematics)?;
+        let rest = arm.frames(&Joints::zeros());
         Ok(Mpc {
             config,
             arm,
@@ -202,6 +213,9 @@ impl Mpc {
             solver: QpSolver::new(),
             qp_step: [0.0; QP_VARIABLES],
             row_pattern_scanned: false,
+            kinematics: [[rest; FRAME_SLOTS]; 2],
+            current: 0,
+            kinematics_valid: false,
         })
     }
 
@@ -244,6 +258,7 @@ impl Mpc {
         self.slacks = [0.0; SLACKS_PER_NODE * MAX_HORIZON];
         self.has_plan = false;
         self.working_set.clear();
+        self.kinematics_valid = false;
     }
 
     /// Drops the first node of the plan and of the working set after a sample has been
@@ -337,14 +352,17 @@ impl Mpc {
             self.finish(state, &mut report);
             return report;
         }
-        let mut current_merit = merit::merit(
+        let buffer = &mut self.kinematics[self.current];
+        let mut current_merit = merit::merit_seeing_frames(
             &self.config,
             &self.arm,
             &state.theta,
             &state.theta_dot,
             &forecast[..n],
             &self.plan[..n],
+            &mut |i, frames| buffer[i] = *frames,
         );
+        self.kinematics_valid = true;
         let iterations = self.config.sqp_iterations;
         let budget = match self.config.qp_budget {
             0 => u32::MAX,
@@ -392,6 +410,8 @@ impl Mpc {
         report.max_slack = self.slacks[..SLACKS_PER_NODE * n]
             .iter()
             .fold(0.0, |m: f64, s| m.max(*s));
+        // The kinematics are those of this sample's state only.
+        self.kinematics_valid = false;
         self.finish(state, &mut report);
         report
     }
@@ -511,22 +531,28 @@ impl Mpc {
 
     /// The step fraction to take (1, ½, ¼ …): the first whose plan has a lower merit than
     /// `current`, or the smallest tried. Returns it with the merit of its plan.
-    fn line_search(&self, state: &RobotState, forecast: &[Pose], current: f64) -> (f64, f64) {
+    fn line_search(&mut self, state: &RobotState, forecast: &[Pose], current: f64) -> (f64, f64) {
         let n = self.config.horizon;
         let mut trial = [Joints::zeros(); MAX_HORIZON];
         let mut alpha = 1.0;
         let mut halvings = 0;
+        let other = 1 - self.current;
         loop {
             self.trial_plan(alpha, &mut trial);
-            let value = merit::merit(
+            let buffer = &mut self.kinematics[other];
+            let value = merit::merit_seeing_frames(
                 &self.config,
                 &self.arm,
                 &state.theta,
                 &state.theta_dot,
                 forecast,
                 &trial[..n],
+                &mut |i, frames| buffer[i] = *frames,
             );
             if value < current || halvings >= self.config.max_step_halvings {
+                // The plan about to be taken is the one just evaluated.
+                self.current = other;
+                self.kinematics_valid = true;
                 return (alpha, value);
             }
             alpha *= 0.5;
@@ -583,6 +609,11 @@ impl Mpc {
         // Sizes were validated against the capacity when the configuration was accepted.
         let _ = self.solver.set_dims(nv, m);
         let coeff = |steps: usize| ts * ts * (steps as f64 - 0.5);
+        // The merit evaluated this plan's kinematics already, unless it changed since.
+        let cache = self
+            .kinematics_valid
+            .then_some(&self.kinematics[self.current]);
+        self.kinematics_valid = false;
 
         // Predicted states.
         let mut theta = state.theta;
@@ -614,7 +645,7 @@ impl Mpc {
         for k in 1..=n {
             let node = &mut self.nodes[k - 1];
             let reference = &forecast[k - 1];
-            let frames = self.arm.frames(&node.theta);
+            let frames = cached_frames(&self.arm, cache, k - 1, &node.theta);
             let jac = frames.geometric_jacobian();
             let q = align_sign(&frames.ee_quaternion(), &reference.orientation);
             let qjac = frames.quaternion_jacobian(&q);
@@ -721,7 +752,7 @@ impl Mpc {
             let t = ts * check as f64 / (cfg.interval_checks + 1) as f64;
             let c = 0.5 * t * t;
             let theta_t = state.theta + state.theta_dot * t + self.plan[0] * c;
-            let frames = self.arm.frames(&theta_t);
+            let frames = cached_frames(&self.arm, cache, n + check - 1, &theta_t);
             let mut obstacle_row = |gradient: &Joints, margin: f64| {
                 let a = &mut qp.a[row];
                 for i in 0..NUM_JOINTS {
@@ -859,6 +890,23 @@ fn set_one_sided<const N: usize, const M: usize>(
 }
 
 /// Index of variable `j` after dropping the first node (inputs first, then slacks).
+/// The forward kinematics at `theta`: entry `i` of `cache` when there is one (it was
+/// evaluated at that very `theta`), else computed.
+fn cached_frames(
+    arm: &Arm,
+    cache: Option<&[JointFrames; FRAME_SLOTS]>,
+    i: usize,
+    theta: &Joints,
+) -> JointFrames {
+    match cache {
+        Some(frames) => {
+            debug_assert!(frames[i] == arm.frames(theta), "stale kinematics {i}");
+            frames[i]
+        }
+        None => arm.frames(theta),
+    }
+}
+
 fn shift_variable(j: u16, slack0: usize) -> Option<u16> {
     let j = j as usize;
     let moved = if j < slack0 {

@@ -81,7 +81,7 @@ fn main() {
         }
     }
     println!(
-        "{:<40} {:>6} {:>8} {:>8} {:>8} {:>8} {:>6} {:>8} {:>8} {:>6} {:>6}",
+        "{:<40} {:>6} {:>8} {:>8} {:>8} {:>8} {:>6} {:>8} {:>8} {:>6} {:>6} {:>6}",
         "scenario",
         "steps",
         "mean µs",
@@ -92,6 +92,7 @@ fn main() {
         "cpu mean",
         "cpu max",
         "misses",
+        "budget",
         "steal"
     );
     let mut all = Vec::new();
@@ -118,7 +119,7 @@ fn main() {
         let c = TimeStats::of(&cpu);
         let over = times.iter().filter(|v| **v > 2000.0).count();
         println!(
-            "{:<40} {:>6} {:>8.0} {:>8.0} {:>8.0} {:>8.0} {:>6} {:>8.0} {:>8.0} {:>6} {:>6}",
+            "{:<40} {:>6} {:>8.0} {:>8.0} {:>8.0} {:>8.0} {:>6} {:>8.0} {:>8.0} {:>6} {:>6} {:>6}",
             scenario.name(),
             times.len(),
             t.mean,
@@ -129,6 +130,7 @@ fn main() {
             c.mean,
             c.max,
             result.summary.deadline_misses,
+            result.summary.work_budget_steps,
             steal_share(steal_before, steal_ticks())
         );
         all.extend(times);
@@ -150,8 +152,9 @@ fn main() {
     );
     println!(
         "wall: µs per control step on the clock; cpu: the control thread's CPU time over the \
-         same step (wall minus the time it was not running); steal: the share of the \
-         machine's CPU time its hypervisor took during the scenario"
+         same step (wall minus the time it was not running); budget: steps whose QP work \
+         budget ran out; steal: the share of the machine's CPU time its hypervisor took \
+         during the scenario"
     );
     stop.store(true, Ordering::Relaxed);
     if let Some(h) = stressor {

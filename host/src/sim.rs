@@ -14,7 +14,7 @@ use std::time::Instant;
 use teleop_core::forecast::{HandPredictor, LinearExtrapolation, Pose};
 use teleop_core::kinematics::quaternion::angle_between;
 use teleop_core::kinematics::ur_manipulability;
-use teleop_core::mpc::{Mpc, MpcConfig, MpcQpSolver, RobotState, MAX_HORIZON};
+use teleop_core::mpc::{Mpc, MpcConfig, MpcQpSolver, MpcStatus, RobotState, MAX_HORIZON};
 
 /// What to simulate.
 #[derive(Clone, Debug)]
@@ -236,6 +236,8 @@ pub struct Summary {
     pub deadline_misses: usize,
     /// Steps whose optimization did not end well (QP failure or bad input).
     pub failed_steps: usize,
+    /// Steps whose QP work budget ran out (the plan is then the last SQP iterate).
+    pub work_budget_steps: usize,
     /// Where the arm ran: `in-process` or `emulator <version>`.
     pub arm: String,
     /// Commands the UR client could not send plus state reads that failed (emulator only).
@@ -363,6 +365,9 @@ pub fn run(
         }
         if !report.status.is_ok() {
             summary.failed_steps += 1;
+        }
+        if report.status == MpcStatus::WorkBudget {
+            summary.work_budget_steps += 1;
         }
         plant.speedj(report.speed_command, cfg.accel_limit);
 

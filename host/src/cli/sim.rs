@@ -207,9 +207,10 @@ pub fn run_cli(args: &SimArgs) -> Result<()> {
     // A closed pipe (`| head`) is not an error worth a panic: the files are written.
     let _ = writeln!(
         out,
-        "{}: {} steps; tracking RMSE {:.1} mm / {:.2}° (feasible reference); lowest table z {:.4} m; lowest δ {:.3}; solve µs mean {:.0} p99 {:.0} max {:.0}; deadline misses {}",
+        "{}: {} steps; tracking RMSE {:.1} mm / {:.2}° (feasible reference); lowest table z {:.4} m; lowest δ {:.3}; solve µs mean {:.0} p99 {:.0} max {:.0}; deadline misses {}; work budget spent {}",
         s.scenario, s.steps, s.tracking_rmse_pos_m * 1e3, s.tracking_rmse_rot_deg,
-        s.min_type1_z_m, s.min_type2_delta, s.solve_us.mean, s.solve_us.p99, s.solve_us.max, s.deadline_misses
+        s.min_type1_z_m, s.min_type2_delta, s.solve_us.mean, s.solve_us.p99, s.solve_us.max, s.deadline_misses,
+        s.work_budget_steps
     );
     if s.interrupted {
         let _ = writeln!(

@@ -48,15 +48,19 @@ impl QpRecord {
         f
     }
 
-    /// Copies the record into solver storage (sets the dimensions first).
+    /// Copies the record into solver storage (sets the dimensions first; H as its symmetric
+    /// part, which the solver needs).
     pub fn load_into<const N: usize, const M: usize>(
         &self,
         p: &mut QpProblem<N, M>,
     ) -> std::result::Result<(), DimensionError> {
         p.set_dims(self.n, self.m)?;
         let n = self.n;
+        // The solver reads H's lower triangle: give it the symmetric part.
         for i in 0..n {
-            p.h[i][..n].copy_from_slice(&self.h[i * n..(i + 1) * n]);
+            for j in 0..n {
+                p.h[i][j] = 0.5 * (self.h[i * n + j] + self.h[j * n + i]);
+            }
         }
         p.g[..n].copy_from_slice(&self.g);
         for i in 0..self.m {

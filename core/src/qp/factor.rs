@@ -162,7 +162,8 @@ impl<const N: usize> Factor<N> {
         }
     }
 
-    /// Factorizes the symmetric part of the leading n×n block of `h` as U Uᵀ and empties
+    /// Factorizes the leading n×n block of the symmetric `h` (its lower triangle) as U Uᵀ
+    /// and empties
     /// the active set. Fails when H is not (numerically) positive definite or not finite.
     ///
     /// Trailing variables whose rows and columns of H are zero off the diagonal (the
@@ -187,10 +188,8 @@ impl<const N: usize> Factor<N> {
         // triangle of `u` holds the part of H still to factorize (the Schur complement),
         // the upper triangle receives U. Step j: U_kj = S_jk / U_jj for k ≤ j, then
         // S_ik −= U_ij U_kj for k ≤ i < j; every update is a contiguous row operation.
-        for i in 0..dense {
-            for k in 0..=i {
-                self.u[i][k] = 0.5 * (h[i][k] + h[k][i]);
-            }
+        for (i, (u_row, h_row)) in self.u.iter_mut().zip(h).take(dense).enumerate() {
+            u_row[..=i].copy_from_slice(&h_row[..=i]);
         }
         // Columns are taken BLOCK at a time (from `top − 1` down): each column's own row
         // is first updated by the block's earlier columns, then the rows under the block
@@ -221,8 +220,8 @@ impl<const N: usize> Factor<N> {
             for t in 0..b {
                 let j = top - 1 - t;
                 self.u[j][j] = diag[t];
-                for k in 0..j {
-                    self.u[k][j] = cols[t][k];
+                for (u_row, c) in self.u[..j].iter_mut().zip(&cols[t][..j]) {
+                    u_row[j] = *c;
                 }
                 // Row j is factorized: its lower part takes column j of U.
                 self.u[j][..j].copy_from_slice(&cols[t][..j]);

@@ -25,7 +25,8 @@ pub enum DimensionError {
 /// `m`) entries are read, set with [`QpProblem::set_dims`]. An absent bound is
 /// `f64::NEG_INFINITY` (lower) or `f64::INFINITY` (upper); an equality row has
 /// `lb_a[i] == ub_a[i]`, a fixed variable `lb[j] == ub[j]`. `H` must be symmetric
-/// positive definite; the solver reads the symmetric part `(H + Hᵀ)/2`. Matrices are
+/// positive definite; the factorization reads its lower triangle (an asymmetric H is
+/// read as that triangle mirrored, so give `(H + Hᵀ)/2`). Matrices are
 /// row-major: `h[i][j]` is H(i, j), `a[i][j]` the coefficient of variable `j` in row `i`.
 ///
 /// In the MPC, x is the stacked input sequence (rad/s²) plus slacks; the units of every

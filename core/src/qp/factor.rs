@@ -18,11 +18,11 @@
 //! Accuracy: the split of a candidate is computed explicitly (w = ñ − Ñ·(ÑᵀÑ)⁻¹Ñᵀñ) and
 //! corrected once (the corrected semi-normal equations), so it does not rely on R alone.
 
-use super::problem::{axpy, dot, sub_four_scaled};
+use super::problem::{axpy, dot, sub_eight_scaled};
 use core::ops::Range;
 
 /// Columns per block of the Cholesky factorization.
-const BLOCK: usize = 4;
+const BLOCK: usize = 8;
 
 /// The triangular factor U of H, the transformed normals of the active constraints and R.
 #[derive(Clone)]
@@ -214,8 +214,8 @@ impl<const N: usize> Factor<N> {
                 cols[t][..first].fill(0.0);
             }
             for r in 0..first {
-                let coeffs = [cols[0][r], cols[1][r], cols[2][r], cols[3][r]];
-                sub_four_scaled(&mut self.u[r][..=r], coeffs, &cols);
+                let coeffs = cols.each_ref().map(|c| c[r]);
+                sub_eight_scaled(&mut self.u[r][..=r], coeffs, &cols);
             }
             for t in 0..b {
                 let j = top - 1 - t;

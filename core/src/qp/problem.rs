@@ -153,13 +153,16 @@ pub(crate) fn dot(a: &[f64], b: &[f64]) -> f64 {
     ((s[0] + s[4]) + (s[1] + s[5])) + ((s[2] + s[6]) + (s[3] + s[7])) + tail
 }
 
-/// `y −= Σ_t a[t]·x[t]` over the length of `y` (each `x[t]` at least as long).
+/// `y −= Σ_t a[t]·x[t]` over the length of `y` (each `x[t]` at least as long), eight
+/// scaled rows at a time (summed pairwise).
 #[inline]
-pub(crate) fn sub_four_scaled<const N: usize>(y: &mut [f64], a: [f64; 4], x: &[[f64; N]; 4]) {
+pub(crate) fn sub_eight_scaled<const N: usize>(y: &mut [f64], a: [f64; 8], x: &[[f64; N]; 8]) {
     let len = y.len();
-    let (x0, x1, x2, x3) = (&x[0][..len], &x[1][..len], &x[2][..len], &x[3][..len]);
+    let [x0, x1, x2, x3, x4, x5, x6, x7] = x.each_ref().map(|r| &r[..len]);
     for k in 0..len {
-        y[k] -= (a[0] * x0[k] + a[1] * x1[k]) + (a[2] * x2[k] + a[3] * x3[k]);
+        let low = (a[0] * x0[k] + a[1] * x1[k]) + (a[2] * x2[k] + a[3] * x3[k]);
+        let high = (a[4] * x4[k] + a[5] * x5[k]) + (a[6] * x6[k] + a[7] * x7[k]);
+        y[k] -= low + high;
     }
 }
 

@@ -44,8 +44,8 @@ pub fn merit_seeing_frames(
     let mut interval_violation = 0.0f64;
     if let Some(u0) = plan.first() {
         for check in 1..=cfg.interval_checks {
-            let t = ts * check as f64 / (cfg.interval_checks + 1) as f64;
-            let frames = arm.frames(&(theta + theta_dot * t + u0 * (0.5 * t * t)));
+            let (_, angles) = interval_angles(cfg, theta, theta_dot, u0, check);
+            let frames = arm.frames(&angles);
             seen(plan.len() + check - 1, &frames);
             interval_violation = interval_violation.max(obstacle_violation(cfg, &frames));
         }
@@ -88,6 +88,20 @@ pub fn merit_seeing_frames(
         total += penalty(joint_violation) + penalty(cartesian_violation);
     }
     total
+}
+
+/// The instant t (s) of the `check`-th check inside the first interval (1-based, evenly
+/// spaced in (0, Ts)) and the joint angles (rad) there under the first input `u0`:
+/// θ₀ + θ̇₀t + u₀t²/2. The merit and the QP's rows both take them from here.
+pub(crate) fn interval_angles(
+    cfg: &MpcConfig,
+    theta: &Joints,
+    theta_dot: &Joints,
+    u0: &Joints,
+    check: usize,
+) -> (f64, Joints) {
+    let t = cfg.ts * check as f64 / (cfg.interval_checks + 1) as f64;
+    (t, theta + theta_dot * t + u0 * (0.5 * t * t))
 }
 
 /// The largest violation of a Type-1 or Type-2 constraint by the test points in `frames`

@@ -455,7 +455,8 @@ impl Mpc {
             iterations += self.solver.iterations();
             match status {
                 QpStatus::Optimal => {
-                    if self.take_hard_solution(nu, nv, m, false) {
+                    if self.hard_solution_is_soft_optimal(nu, nv, m) {
+                        self.take_hard_solution(nu, nv);
                         return (status, iterations);
                     }
                     // Unless the given set came from a soft QP (it then holds slack
@@ -470,7 +471,7 @@ impl Mpc {
                 }
                 QpStatus::IterationLimit => {
                     // The budget is spent: the hard iterate, slacks at zero.
-                    self.take_hard_solution(nu, nv, m, true);
+                    self.take_hard_solution(nu, nv);
                     return (status, iterations);
                 }
                 _ => {}
@@ -493,10 +494,9 @@ impl Mpc {
         (status, iterations)
     }
 
-    /// Takes the hard QP's solution as the soft QP's if every slack's bound multiplier is
-    /// non-negative (see [`Mpc::solve_qp`]), or in any case with `always`; false when not
-    /// taken.
-    fn take_hard_solution(&mut self, nu: usize, nv: usize, m: usize, always: bool) -> bool {
+    /// Whether the hard QP's solution is the soft QP's: every slack's bound multiplier is
+    /// non-negative (see [`Mpc::solve_qp`]).
+    fn hard_solution_is_soft_optimal(&self, nu: usize, nv: usize, m: usize) -> bool {
         let p = self.solver.problem();
         let lambda_rows = self.solver.lambda_rows();
         let tolerance = self.config.qp.dual_tolerance * (1.0 + self.config.slack_l1);
@@ -509,12 +509,13 @@ impl Mpc {
                 }
             }
         }
-        if !always && mu[nu..nv].iter().any(|&v| v < -tolerance) {
-            return false;
-        }
+        !mu[nu..nv].iter().any(|&v| v < -tolerance)
+    }
+
+    /// Takes the hard QP's iterate as the step, with the slacks at zero.
+    fn take_hard_solution(&mut self, nu: usize, nv: usize) {
         self.qp_step[..nu].copy_from_slice(self.solver.x());
         self.qp_step[nu..nv].fill(0.0);
-        true
     }
 
     /// The plan moved by `alpha` times the QP's step, into `out` (within the input bound).
@@ -718,23 +719,9 @@ impl Mpc {
                 qp.ub_a[*row] = f64::INFINITY;
                 *row += 1;
             };
-            for plane in cfg.planes.iter() {
-                for point in cfg.type1_points.iter() {
-                    let (pos, pj) = point.position_and_jacobian(&frames);
-                    let normal = plane.normal();
-                    let margin = plane.margin(&pos) - point.radius;
-                    let gradient = -(pj.transpose() * normal);
-                    cartesian_row(&gradient, margin, &mut row);
-                }
-            }
-            for ellipsoid in cfg.ellipsoids.iter() {
-                for point in cfg.type2_points.iter() {
-                    let (pos, pj) = point.position_and_jacobian(&frames);
-                    let margin = ellipsoid.delta(&pos) - 1.0;
-                    let gradient = pj.transpose() * ellipsoid.delta_gradient(&pos);
-                    cartesian_row(&gradient, margin, &mut row);
-                }
-            }
+            for_each_obstacle(cfg, &frames, |gradient, margin| {
+                cartesian_row(gradient, margin, &mut row)
+            });
             if cfg.min_manipulability > 0.0 {
                 let man = ur_manipulability(&cfg.dh, &frames);
                 let sign = if man.det < 0.0 { -1.0 } else { 1.0 };
@@ -749,11 +736,11 @@ impl Mpc {
         // Cartesian slack.
         let slack_cart = nu + 1;
         for check in 1..=cfg.interval_checks {
-            let t = ts * check as f64 / (cfg.interval_checks + 1) as f64;
+            let (t, theta_t) =
+                merit::interval_angles(cfg, &state.theta, &state.theta_dot, &self.plan[0], check);
             let c = 0.5 * t * t;
-            let theta_t = state.theta + state.theta_dot * t + self.plan[0] * c;
             let frames = cached_frames(&self.arm, cache, n + check - 1, &theta_t);
-            let mut obstacle_row = |gradient: &Joints, margin: f64| {
+            for_each_obstacle(cfg, &frames, |gradient, margin| {
                 let a = &mut qp.a[row];
                 for i in 0..NUM_JOINTS {
                     a[i] = if structural { 1.0 } else { c * gradient[i] };
@@ -762,21 +749,7 @@ impl Mpc {
                 qp.lb_a[row] = -margin;
                 qp.ub_a[row] = f64::INFINITY;
                 row += 1;
-            };
-            for plane in cfg.planes.iter() {
-                for point in cfg.type1_points.iter() {
-                    let (pos, pj) = point.position_and_jacobian(&frames);
-                    let margin = plane.margin(&pos) - point.radius;
-                    obstacle_row(&-(pj.transpose() * plane.normal()), margin);
-                }
-            }
-            for ellipsoid in cfg.ellipsoids.iter() {
-                for point in cfg.type2_points.iter() {
-                    let (pos, pj) = point.position_and_jacobian(&frames);
-                    let margin = ellipsoid.delta(&pos) - 1.0;
-                    obstacle_row(&(pj.transpose() * ellipsoid.delta_gradient(&pos)), margin);
-                }
-            }
+            });
         }
         debug_assert_eq!(row, m);
 
@@ -889,7 +862,31 @@ fn set_one_sided<const N: usize, const M: usize>(
     }
 }
 
-/// Index of variable `j` after dropping the first node (inputs first, then slacks).
+/// Every Type-1 constraint (each plane against each Type-1 point), then every Type-2 one
+/// (each ellipsoid against each Type-2 point), at the test points of `frames`: `row` gets
+/// the margin's gradient in the joint angles and the margin (m or δ units, ≥ 0 when met),
+/// in the order of the QP's rows.
+fn for_each_obstacle(cfg: &MpcConfig, frames: &JointFrames, mut row: impl FnMut(&Joints, f64)) {
+    for plane in cfg.planes.iter() {
+        for point in cfg.type1_points.iter() {
+            let (pos, pj) = point.position_and_jacobian(frames);
+            row(
+                &-(pj.transpose() * plane.normal()),
+                plane.margin(&pos) - point.radius,
+            );
+        }
+    }
+    for ellipsoid in cfg.ellipsoids.iter() {
+        for point in cfg.type2_points.iter() {
+            let (pos, pj) = point.position_and_jacobian(frames);
+            row(
+                &(pj.transpose() * ellipsoid.delta_gradient(&pos)),
+                ellipsoid.delta(&pos) - 1.0,
+            );
+        }
+    }
+}
+
 /// The forward kinematics at `theta`: entry `i` of `cache` when there is one (it was
 /// evaluated at that very `theta`), else computed.
 fn cached_frames(
@@ -907,6 +904,7 @@ fn cached_frames(
     }
 }
 
+/// Index of variable `j` after dropping the first node (inputs first, then slacks).
 fn shift_variable(j: u16, slack0: usize) -> Option<u16> {
     let j = j as usize;
     let moved = if j < slack0 {

@@ -18,7 +18,7 @@
 //! Accuracy: the split of a candidate is computed explicitly (w = ñ − Ñ·(ÑᵀÑ)⁻¹Ñᵀñ) and
 //! corrected once (the corrected semi-normal equations), so it does not rely on R alone.
 
-use super::problem::{axpy, dot, sub_eight_scaled};
+use super::problem::{axpy, dot, sub_eight_scaled, sub_four_scaled};
 use core::ops::Range;
 
 /// Columns per block of the Cholesky factorization.
@@ -104,6 +104,10 @@ fn leading_dense_block<const N: usize>(h: &[[f64; N]; N], n: usize) -> usize {
     d
 }
 
+/// Rows (or columns) of U the triangular solves take at a time: the block's own
+/// triangle first, then the rest of the vector in one fused pass.
+const SOLVE_BLOCK: usize = 4;
+
 /// y ← U⁻¹ y in place for U with reciprocal diagonal `inv_diag`, for a y whose
 /// dense-block part is zero from `head_end` on and whose diagonal-tail part is nonzero only
 /// in `tail`: back substitution on the dense block, a scaling on the tail.
@@ -117,13 +121,27 @@ fn back_substitute<const N: usize>(
     for i in tail {
         y[i] *= inv_diag[i];
     }
-    // By columns of U (row i's strict lower part holds column i above the diagonal).
-    for i in (0..head_end).rev() {
-        let yi = y[i] * inv_diag[i];
-        y[i] = yi;
-        if yi != 0.0 {
-            axpy(-yi, &u[i][..i], &mut y[..i]);
+    // By columns of U (row i's strict lower part holds column i above the diagonal),
+    // SOLVE_BLOCK columns at a time from the last.
+    let mut top = head_end;
+    while top > 0 {
+        let first = top.saturating_sub(SOLVE_BLOCK);
+        for i in (first..top).rev() {
+            let yi = y[i] * inv_diag[i];
+            y[i] = yi;
+            if yi != 0.0 {
+                axpy(-yi, &u[i][first..i], &mut y[first..i]);
+            }
         }
+        // Only the first block (from 0) can be short, and nothing precedes it.
+        if first > 0 {
+            let a: [f64; SOLVE_BLOCK] = core::array::from_fn(|t| y[first + t]);
+            if a.iter().any(|v| *v != 0.0) {
+                let cols = core::array::from_fn(|t| &u[first + t][..first]);
+                sub_four_scaled(&mut y[..first], a, cols);
+            }
+        }
+        top = first;
     }
 }
 
@@ -248,15 +266,29 @@ impl<const N: usize> Factor<N> {
         Ok(ujj)
     }
 
-    /// w ← U⁻ᵀ w in place (length n; forward substitution with Uᵀ by rows of U).
+    /// w ← U⁻ᵀ w in place (length n; forward substitution with Uᵀ by rows of U,
+    /// SOLVE_BLOCK rows at a time).
     pub fn solve_ut(&self, w: &mut [f64]) {
         let dense = self.dense;
-        for i in 0..dense {
-            let zi = w[i] * self.inv_diag[i];
-            w[i] = zi;
-            if zi != 0.0 {
-                axpy(-zi, &self.u[i][i + 1..dense], &mut w[i + 1..dense]);
+        let mut start = 0;
+        while start < dense {
+            let end = (start + SOLVE_BLOCK).min(dense);
+            for i in start..end {
+                let zi = w[i] * self.inv_diag[i];
+                w[i] = zi;
+                if zi != 0.0 {
+                    axpy(-zi, &self.u[i][i + 1..end], &mut w[i + 1..end]);
+                }
             }
+            // Only the last block is short, and nothing follows it.
+            if end < dense {
+                let a: [f64; SOLVE_BLOCK] = core::array::from_fn(|t| w[start + t]);
+                if a.iter().any(|v| *v != 0.0) {
+                    let rows = core::array::from_fn(|t| &self.u[start + t][end..dense]);
+                    sub_four_scaled(&mut w[end..dense], a, rows);
+                }
+            }
+            start = end;
         }
         for i in dense..self.n {
             w[i] *= self.inv_diag[i];

@@ -166,6 +166,17 @@ pub(crate) fn sub_eight_scaled<const N: usize>(y: &mut [f64], a: [f64; 8], x: &[
     }
 }
 
+/// `y −= Σ_t a[t]·x[t]` over the length of `y` (each `x[t]` at least as long; summed
+/// pairwise): four axpys in one pass over `y`.
+#[inline]
+pub(crate) fn sub_four_scaled(y: &mut [f64], a: [f64; 4], x: [&[f64]; 4]) {
+    let len = y.len();
+    let [x0, x1, x2, x3] = x.map(|r| &r[..len]);
+    for k in 0..len {
+        y[k] -= (a[0] * x0[k] + a[1] * x1[k]) + (a[2] * x2[k] + a[3] * x3[k]);
+    }
+}
+
 /// `y += alpha * x` over equally long slices.
 #[inline]
 pub(crate) fn axpy(alpha: f64, x: &[f64], y: &mut [f64]) {

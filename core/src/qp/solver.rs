@@ -88,20 +88,25 @@ impl RowSupport {
     }
 
     /// Σ `row[j]·v[j]` over the support.
-    #[inline]
+    #[inline(always)]
     fn dot(&self, row: &[f64], v: &[f64]) -> f64 {
         let (a, b) = (self.first.0 as usize, self.first.1 as usize);
         let (c, d) = (self.second.0 as usize, self.second.1 as usize);
-        let first = if self.stride == 1 {
+        let mut sum = if self.stride == 1 {
             dot(&row[a..b], &v[a..b])
         } else {
+            let stride = self.stride as usize;
+            let (row, v) = (&row[a..b], &v[a..b]);
             let mut s = 0.0;
-            for j in (a..b).step_by(self.stride as usize) {
-                s += row[j] * v[j];
+            for (r, x) in row.iter().step_by(stride).zip(v.iter().step_by(stride)) {
+                s += r * x;
             }
             s
         };
-        first + dot(&row[c..d], &v[c..d])
+        if c < d {
+            sum += dot(&row[c..d], &v[c..d]);
+        }
+        sum
     }
 
     /// True if every nonzero of `row` lies in the support.
@@ -154,12 +159,15 @@ pub struct QpSolver<const N: usize, const M: usize> {
     /// The caller promised that A keeps the sparsity of `pattern`.
     pattern_kept: bool,
     row_state: [i8; M],
-    /// Screening of the feasibility scan: each row's scaled distance from its nearer side
-    /// when last evaluated, and `travelled` at that time. A row's value moves by at most
-    /// ‖Δx‖ per unit of its norm, so a row whose margin exceeds the distance x has
-    /// travelled since cannot be violated and is not evaluated.
-    row_margin: [f64; M],
-    row_seen_at: [f64; M],
+    /// Screening of the feasibility scan: the path length `travelled` up to which each row
+    /// is known to hold (its scaled distance from its nearer side when last evaluated, plus
+    /// `travelled` then). A row's value moves by at most ‖Δx‖ per unit of its norm, so a
+    /// row is not evaluated again before x has travelled that far.
+    row_clear_until: [f64; M],
+    /// The rows the feasibility scan looks at (nonzero, with a finite side), in order;
+    /// the first `scan_len` entries. Set with the row norms.
+    scan_rows: [u16; M],
+    scan_len: usize,
     /// Length of the path x has moved along in this solve (Euclidean).
     travelled: f64,
     /// x or the multipliers moved by a step since they were last computed from the
@@ -196,8 +204,9 @@ impl<const N: usize, const M: usize> QpSolver<N, M> {
             pattern_dims: None,
             pattern_kept: false,
             row_state: [INACTIVE; M],
-            row_margin: [f64::NEG_INFINITY; M],
-            row_seen_at: [0.0; M],
+            row_clear_until: [f64::NEG_INFINITY; M],
+            scan_rows: [0; M],
+            scan_len: 0,
             travelled: 0.0,
             stepped: false,
             bound_state: [INACTIVE; N],
@@ -222,6 +231,7 @@ impl<const N: usize, const M: usize> QpSolver<N, M> {
         self.row_norm.fill(0.0);
         self.row_support.fill(RowSupport::EMPTY);
         self.validated_with = None;
+        self.scan_len = 0;
         self.pattern_dims = None;
         self.pattern_kept = false;
         self.row_state.fill(INACTIVE);
@@ -309,6 +319,7 @@ impl<const N: usize, const M: usize> QpSolver<N, M> {
             }
             self.row_norm[i] = norm;
         }
+        self.list_scan_rows();
         Ok(())
     }
 
@@ -365,7 +376,7 @@ impl<const N: usize, const M: usize> QpSolver<N, M> {
         self.factor.q = 0;
         self.x[..n].fill(0.0);
         self.travelled = 0.0;
-        self.row_margin[..m].fill(f64::NEG_INFINITY);
+        self.row_clear_until[..m].fill(f64::NEG_INFINITY);
         if let Err(status) = self.validate(settings) {
             self.factor.n = n;
             return status;
@@ -577,7 +588,23 @@ impl<const N: usize, const M: usize> QpSolver<N, M> {
         if !reuse {
             self.pattern_dims = Some((n, m));
         }
+        self.list_scan_rows();
         Ok(())
+    }
+
+    /// Lists the rows the feasibility scan looks at (see `scan_rows`): those of the first m
+    /// with a nonzero norm and a finite side.
+    fn list_scan_rows(&mut self) {
+        let p = &self.problem;
+        let mut len = 0;
+        for i in 0..p.m() {
+            let free = p.lb_a[i] == f64::NEG_INFINITY && p.ub_a[i] == f64::INFINITY;
+            if self.row_norm[i] > 0.0 && !free {
+                self.scan_rows[len] = i as u16;
+                len += 1;
+            }
+        }
+        self.scan_len = len;
     }
 
     fn warm_entry_usable(&self, c: ActiveConstraint) -> bool {
@@ -742,7 +769,6 @@ impl<const N: usize, const M: usize> QpSolver<N, M> {
     /// with that violation; with `any`, the first one found.
     fn most_violated(&mut self, settings: &Settings, any: bool) -> Option<(ActiveConstraint, f64)> {
         let n = self.problem.n();
-        let m = self.problem.m();
         let p = &self.problem;
         let tol = settings.primal_tolerance;
         let mut best: Option<(ActiveConstraint, f64)> = None;
@@ -778,21 +804,15 @@ impl<const N: usize, const M: usize> QpSolver<N, M> {
                 return best;
             }
         }
-        for i in 0..m {
-            let norm = self.row_norm[i];
-            if self.row_state[i] != INACTIVE || norm == 0.0 {
+        for &i in &self.scan_rows[..self.scan_len] {
+            let i = i as usize;
+            if self.row_state[i] != INACTIVE || self.row_clear_until[i] > self.travelled {
                 continue;
             }
             let (lo, hi) = (p.lb_a[i], p.ub_a[i]);
-            if lo == f64::NEG_INFINITY && hi == f64::INFINITY {
-                continue;
-            }
-            if self.row_margin[i] > self.travelled - self.row_seen_at[i] {
-                continue;
-            }
+            let norm = self.row_norm[i];
             let v = self.row_support[i].dot(&p.a[i], &self.x[..n]);
-            self.row_margin[i] = (v - lo).min(hi - v) / norm;
-            self.row_seen_at[i] = self.travelled;
+            self.row_clear_until[i] = self.travelled + (v - lo).min(hi - v) / norm;
             let found = if v < lo {
                 consider(
                     ActiveConstraint::LowerRow(i as u16),

@@ -411,11 +411,11 @@ impl<const N: usize, const M: usize> QpSolver<N, M> {
             }
             self.install_warm_set(ws, settings);
         }
-        self.solve_working_set();
         // A warm start may carry constraints whose multipliers now have the wrong sign:
-        // drop them (most negative first) until the start is dual feasible. Between drops
-        // only the multipliers are recomputed (O(q²)); x once at the end.
-        let mut dropped = false;
+        // drop them (most negative first) until the start is dual feasible. Until then
+        // only the multipliers are computed (O(q²) each); x once at the end.
+        self.load_active_rhs();
+        self.factor.multipliers(&self.rdir, &mut self.u);
         loop {
             let q = self.factor.q;
             let umax = self.u[..q]
@@ -436,13 +436,10 @@ impl<const N: usize, const M: usize> QpSolver<N, M> {
             }
             self.drop_active(k);
             self.iterations += 1;
-            dropped = true;
             self.load_active_rhs();
             self.factor.multipliers(&self.rdir, &mut self.u);
         }
-        if dropped {
-            self.solve_working_set();
-        }
+        self.solve_working_set();
         if !self.x[..n].iter().all(|v| v.is_finite()) {
             return Status::NumericalFailure;
         }

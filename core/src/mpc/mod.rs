@@ -598,8 +598,9 @@ impl Mpc {
     }
 
     /// [`Mpc::build_qp`]'s data; with `structural`, every Cartesian row's joint gradient
-    /// replaced by ones (the rows' sparsity, not their values). Rows are cleared on the
-    /// structural pass only: every later pass writes the same entries again.
+    /// replaced by ones (the rows' sparsity, not their values). Rows are cleared, and the
+    /// constant joint rows written, on the structural pass only: every later pass writes
+    /// the Cartesian rows' entries again and every row's bounds.
     fn fill_qp(&mut self, state: &RobotState, forecast: &[Pose], structural: bool) {
         let cfg = &self.config;
         let n = cfg.horizon;
@@ -672,13 +673,17 @@ impl Mpc {
             let node_theta = node.theta;
             let node_theta_dot = node.theta_dot;
             // Joint speed rows: θ̇_k + Ts Σ_{j<k} Δu_j within ±limit, softened by s_joint.
+            // The joint rows' coefficients are the model's own and never change: only the
+            // structural pass writes them, every pass their bounds.
             for i in 0..NUM_JOINTS {
                 for side in [1.0, -1.0] {
-                    let a = &mut qp.a[row];
-                    for j in 0..k {
-                        a[j * NUM_JOINTS + i] = ts;
+                    if structural {
+                        let a = &mut qp.a[row];
+                        for j in 0..k {
+                            a[j * NUM_JOINTS + i] = ts;
+                        }
+                        a[slack_joint] = -side;
                     }
-                    a[slack_joint] = -side;
                     set_one_sided(qp, row, side, cfg.speed_limit, node_theta_dot[i]);
                     row += 1;
                 }
@@ -686,11 +691,13 @@ impl Mpc {
             // Joint limit rows: θ_k + Σ c(k−j) Δu_j within [lower, upper].
             for i in cfg.limited_joints() {
                 for side in [1.0, -1.0] {
-                    let a = &mut qp.a[row];
-                    for j in 0..k {
-                        a[j * NUM_JOINTS + i] = coeff(k - j);
+                    if structural {
+                        let a = &mut qp.a[row];
+                        for j in 0..k {
+                            a[j * NUM_JOINTS + i] = coeff(k - j);
+                        }
+                        a[slack_joint] = -side;
                     }
-                    a[slack_joint] = -side;
                     let bound = if side > 0.0 {
                         cfg.joint_upper[i]
                     } else {

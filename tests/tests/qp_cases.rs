@@ -1,6 +1,7 @@
 //! The core QP solver on constructed cases: infeasibility, the iteration cap, warm starts
 //! from the optimal working set, empty problems, capacity limits, ill-conditioned H,
-//! badly scaled rows and linearly dependent equalities; the certified distance bound.
+//! badly scaled rows and linearly dependent equalities; which rows the feasibility scan
+//! looks at; the certified distance bound.
 #![allow(clippy::needless_range_loop)] // index loops mirror the maths
 
 use rand::{Rng, SeedableRng};
@@ -241,6 +242,39 @@ fn a_warm_set_that_does_not_fit_is_ignored_safely() {
         solver.working_set().as_slice(),
         &[ActiveConstraint::UpperRow(0)]
     );
+}
+
+/// The feasibility scan looks only at rows with a finite side, listed when the problem is
+/// validated: a free row is never taken, a row given a finite side by later data is, and
+/// dropping rows or variables keeps the list right.
+#[test]
+fn rows_are_scanned_by_their_current_bounds() {
+    let s = Settings::default();
+    // min ½‖x‖² − 2x₀ − 2x₁ (free optimum (2, 2)), row 0 = x₀ free, row 1 = x₁ ≤ 1.
+    let rec = identity_qp(
+        2,
+        vec![-2.0, -2.0],
+        &[(&[1.0, 0.0], -INF, INF), (&[0.0, 1.0], -INF, 1.0)],
+    );
+    let mut solver = small(&rec);
+    let close = |x: &[f64], want: [f64; 2]| x.iter().zip(want).all(|(a, b)| (a - b).abs() < 1e-12);
+    assert_eq!(solver.solve(&s, None), Status::Optimal);
+    assert!(close(solver.x(), [2.0, 1.0]), "{:?}", solver.x());
+    assert_eq!(solver.lambda_rows()[0], 0.0);
+    // Row 0 gets an upper side under the same sparsity: x₀ ≤ 0.5 now binds.
+    solver.scan_row_pattern();
+    solver.problem_mut_same_pattern().ub_a[0] = 0.5;
+    assert_eq!(solver.solve(&s, None), Status::Optimal);
+    assert!(close(solver.x(), [0.5, 1.0]), "{:?}", solver.x());
+    // Row 0 free again, warm-started from the set that held it.
+    let warm = solver.working_set().clone();
+    solver.problem_mut().ub_a[0] = INF;
+    assert_eq!(solver.solve(&s, Some(&warm)), Status::Optimal);
+    assert!(close(solver.x(), [2.0, 1.0]), "{:?}", solver.x());
+    // Row 1 dropped from a validated problem: nothing binds.
+    solver.set_dims(2, 1).unwrap();
+    assert_eq!(solver.solve(&s, None), Status::Optimal);
+    assert!(close(solver.x(), [2.0, 2.0]), "{:?}", solver.x());
 }
 
 #[test]

@@ -181,8 +181,8 @@ impl<const N: usize> Factor<N> {
     }
 
     /// Factorizes the leading n×n block of the symmetric `h` (its lower triangle) as U Uᵀ
-    /// and empties
-    /// the active set. Fails when H is not (numerically) positive definite or not finite.
+    /// and empties the active set. Fails when H is not (numerically) positive definite or
+    /// not finite.
     ///
     /// Trailing variables whose rows and columns of H are zero off the diagonal (the
     /// slacks of a soft-constrained problem, say) are factorized as the diagonal they are,

@@ -446,7 +446,9 @@ impl LiveConfig {
                 "must be at least 1",
             ));
         }
-        if sv.interval_checks > 4 {
+        // The message names the core's storage limit, which this keeps in step with it.
+        const _: () = assert!(teleop_core::mpc::MAX_INTERVAL_CHECKS == 4);
+        if sv.interval_checks > teleop_core::mpc::MAX_INTERVAL_CHECKS {
             return Err(bad(
                 "solver.interval_checks",
                 sv.interval_checks,

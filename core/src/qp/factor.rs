@@ -15,11 +15,15 @@
 //! G–I factor J (n×n, dense after the first additions) costs O(n²) per change instead,
 //! and n³/3 more per solve to start from L⁻ᵀ.
 //!
-//! Accuracy: the split of a candidate is computed explicitly (w = ñ − Ñ·(ÑᵀÑ)⁻¹Ñᵀñ) and
-//! corrected once (the corrected semi-normal equations), so it does not rely on R alone.
+//! Accuracy: the split of a candidate is computed explicitly (w = ñ − Ñ·(ÑᵀÑ)⁻¹Ñᵀñ), and
+//! corrected once (the corrected semi-normal equations) when the candidate lies nearly in
+//! the active span, so the decisions that hinge on a small w do not rely on R alone.
 
 use super::problem::{axpy, dot, sub_eight_scaled, sub_four_scaled};
 use core::ops::Range;
+
+/// [`Factor::split`] corrects its split when ‖w‖² is below this share of ‖ñ‖².
+const SPLIT_CORRECTION_BELOW: f64 = 1e-2;
 
 /// Columns per block of the Cholesky factorization.
 const BLOCK: usize = 8;
@@ -410,7 +414,15 @@ impl<const N: usize> Factor<N> {
         for k in 0..q {
             self.column_axpy(k, -rdir[k], w);
         }
-        // One correction: what is left of w in span(Ñ) comes from rounding in R.
+        let total = dot(&self.pending[ps.0..ps.1], &self.pending[ps.0..ps.1]);
+        let n2 = dot(&w[..n], &w[..n]);
+        // Rounding in R leaves a part of w in span(Ñ) of relative size about ε·κ(Ñ)² of ñ:
+        // harmless while w keeps a good share of ñ, so the correction (one more pass of
+        // the semi-normal equations) is made only when w is under a tenth of ñ in norm,
+        // where that part would matter (near-dependent candidates).
+        if n2 >= SPLIT_CORRECTION_BELOW * total {
+            return ((total - n2).max(0.0), n2);
+        }
         let mut c = [0.0; N];
         for k in 0..q {
             c[k] = self.column_dot(k, w, (0, n));
@@ -420,7 +432,6 @@ impl<const N: usize> Factor<N> {
             rdir[k] += c[k];
             self.column_axpy(k, -c[k], w);
         }
-        let total = dot(&self.pending[ps.0..ps.1], &self.pending[ps.0..ps.1]);
         let n2 = dot(&w[..n], &w[..n]);
         ((total - n2).max(0.0), n2)
     }

@@ -761,7 +761,10 @@ impl Mpc {
         debug_assert_eq!(row, m);
 
         // Hessian and gradient in Δu: pose terms through the scalar coefficients. Block
-        // (j, l) of the inputs of nodes j and l is Σ_{k > max(j,l)} c(k−j) c(k−l) W_k.
+        // (j, l), j ≥ l, of the inputs of nodes j and l is Σ_{k>j} c(k−j) c(k−l) W_k; c is
+        // linear, c(k−l) = c(k−j) + Ts²(j−l), so the block is P_j + Ts²(j−l)·S_j with
+        // P_j = Σ_{k>j} c(k−j)² W_k and S_j = Σ_{k>j} c(k−j) W_k: two sums per node instead
+        // of one per block, all of positive multiples of the PSD W_k (no cancellation).
         for k in 1..=n {
             let node = &self.nodes[k - 1];
             for j in 0..k {
@@ -772,11 +775,16 @@ impl Mpc {
             }
         }
         for j in 0..n {
+            let mut p = SMatrix::<f64, 6, 6>::zeros();
+            let mut s = SMatrix::<f64, 6, 6>::zeros();
+            for k in j + 1..=n {
+                let c = coeff(k - j);
+                let w = &self.nodes[k - 1].w;
+                p += w * (c * c);
+                s += w * c;
+            }
             for l in 0..=j {
-                let mut block = SMatrix::<f64, 6, 6>::zeros();
-                for k in j + 1..=n {
-                    block += self.nodes[k - 1].w * (coeff(k - j) * coeff(k - l));
-                }
+                let block = p + s * (ts * ts * (j - l) as f64);
                 for a in 0..NUM_JOINTS {
                     for b in 0..NUM_JOINTS {
                         qp.h[j * NUM_JOINTS + a][l * NUM_JOINTS + b] = block[(a, b)];

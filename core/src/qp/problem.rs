@@ -137,6 +137,15 @@ pub(crate) fn dot(a: &[f64], b: &[f64]) -> f64 {
     // the result depends only on the inputs (deterministic).
     let len = a.len().min(b.len());
     let (a, b) = (&a[..len], &b[..len]);
+    // Shorter than one chunk (the span of a bound's or a slack's transformed normal, say): a
+    // plain loop, without the eight-way set-up and reduction.
+    if len < 8 {
+        let mut s = 0.0;
+        for (x, y) in a.iter().zip(b) {
+            s += x * y;
+        }
+        return s;
+    }
     let ca = a.chunks_exact(8);
     let cb = b.chunks_exact(8);
     let (ra, rb) = (ca.remainder(), cb.remainder());

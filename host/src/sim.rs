@@ -109,6 +109,9 @@ pub struct StepRecord {
     pub sqp_iterations: u32,
     /// QP iterations summed over the SQP steps.
     pub qp_iterations: u32,
+    /// QP work of the step in the units of the MPC's work budget (a soft QP's working-set
+    /// change counts 1.5). Not in `log.csv`.
+    pub qp_work: u32,
     /// How the optimization ended.
     pub status: &'static str,
 }
@@ -474,6 +477,7 @@ pub fn run(
             solve_cpu_us,
             sqp_iterations: report.sqp_iterations,
             qp_iterations: report.qp_iterations,
+            qp_work: report.qp_work,
             status: report.status.as_str(),
         };
         on_step(&record);

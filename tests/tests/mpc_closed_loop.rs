@@ -454,18 +454,29 @@ fn the_work_budget_bounds_every_sample() {
     options.mpc.qp_budget = 40;
     let mut most = 0;
     let mut cut = 0;
+    let mut soft_counted_more = false;
     let result = run(
         &scenario,
         &options,
         |r| {
-            most = most.max(r.qp_iterations);
+            most = most.max(r.qp_work);
             cut += usize::from(r.status == "work_budget");
+            // Hard-QP changes count once, soft-QP changes 1.5 times.
+            assert!(
+                r.qp_iterations <= r.qp_work,
+                "{} changes, work {}",
+                r.qp_iterations,
+                r.qp_work
+            );
+            assert!(r.qp_work <= (3 * r.qp_iterations).div_ceil(2));
+            soft_counted_more |= r.qp_work > r.qp_iterations;
         },
         &mut |_| {},
     )
     .unwrap();
-    println!("budget 40: most QP iterations of a sample {most}, {cut} samples cut");
+    println!("budget 40: most QP work of a sample {most}, {cut} samples cut");
     assert!(most <= 40, "a sample spent {most}");
     assert!(cut > 0, "the budget never bound");
+    assert!(soft_counted_more, "no sample solved a soft QP");
     assert_eq!(result.summary.failed_steps, 0);
 }

@@ -76,10 +76,12 @@ pub struct MpcConfig {
     /// is infeasible or its multipliers outweigh the L1 penalty: the same optimum, found on
     /// a smaller QP whenever the constraints can be met (see `Mpc` for the argument).
     pub hard_qp_first: bool,
-    /// Most QP working-set changes one sample may spend over all its SQP steps (hard-first
-    /// attempts included); 0 for no limit but each QP's own cap. No SQP step starts once
-    /// the budget is spent, and a QP that reaches what is left of it stops there (its
-    /// iterate is used as on an iteration cap). Bounds the worst-case time of a sample.
+    /// Most QP work one sample may spend over all its SQP steps (hard-first attempts
+    /// included), in working-set changes of the hard QP; a change of the soft QP, which
+    /// costs about 1.5 times as much, counts 1.5. 0 for no limit but each QP's own cap. No
+    /// SQP step starts once the budget is spent, and a QP that reaches what is left of it
+    /// stops there (its iterate is used as on an iteration cap). Bounds the worst-case time
+    /// of a sample.
     pub qp_budget: u32,
     /// QP solver settings (its iteration cap bounds the time per SQP step).
     pub qp: Settings,

@@ -54,6 +54,14 @@ use nalgebra::SMatrix;
 pub const MAX_ROWS_PER_NODE: usize = 24;
 /// Slack variables per node (joint group, Cartesian group).
 const SLACKS_PER_NODE: usize = 2;
+/// The QP work budget's unit ([`MpcConfig::qp_budget`]) in halves: a working-set change of
+/// the hard QP costs two halves, one of the soft QP three. The soft QP carries the slacks
+/// and about twice the active constraints (their bounds among them): over the recorded
+/// motions a soft QP costs 1.6–2.3 times a hard one per solve and 1.0–1.4 times per change
+/// (CPU time, least squares over 36 runs), about 1.5 times per change with its share of the
+/// solve. Counting its changes 1.5 times keeps the budget a bound on time.
+const HARD_CHANGE_HALVES: u32 = 2;
+const SOFT_CHANGE_HALVES: u32 = 3;
 /// QP capacity: variables (inputs and slacks of the longest horizon).
 pub const QP_VARIABLES: usize = (NUM_JOINTS + SLACKS_PER_NODE) * MAX_HORIZON;
 /// QP capacity: rows (those of every node, and as many again for the checks inside the
@@ -136,6 +144,9 @@ pub struct StepReport {
     pub qp_iterations: u32,
     /// Largest QP iteration count of one SQP step.
     pub qp_iterations_max: u32,
+    /// QP work spent, in the units of [`MpcConfig::qp_budget`] (rounded up): the hard
+    /// QP's working-set changes, and those of the soft QP counted 1.5 times.
+    pub qp_work: u32,
     /// Largest slack of the final QP (constraint units: rad, rad/s, m or δ).
     pub max_slack: f64,
     /// Largest planned-acceleration change the last QP proposed (rad/s²).
@@ -343,6 +354,7 @@ impl Mpc {
             sqp_iterations: 0,
             qp_iterations: 0,
             qp_iterations_max: 0,
+            qp_work: 0,
             max_slack: 0.0,
             last_step: f64::INFINITY,
             step_fraction: 1.0,
@@ -364,18 +376,22 @@ impl Mpc {
         );
         self.kinematics_valid = true;
         let iterations = self.config.sqp_iterations;
+        // The budget and the work spent, in half units.
         let budget = match self.config.qp_budget {
             0 => u32::MAX,
-            b => b,
+            b => b.saturating_mul(2),
         };
+        let mut spent = 0;
         for _ in 0..iterations {
-            if report.qp_iterations >= budget {
+            // Not even one more change of the hard QP fits.
+            if spent + HARD_CHANGE_HALVES > budget {
                 report.status = MpcStatus::WorkBudget;
                 break;
             }
             self.build_qp(state, &forecast[..n]);
             let warm = self.working_set.clone();
-            let (qp_status, its) = self.solve_qp(&warm, budget - report.qp_iterations, on_qp);
+            let (qp_status, its, work) = self.solve_qp(&warm, budget - spent, on_qp);
+            spent += work;
             report.sqp_iterations += 1;
             report.qp_iterations += its;
             report.qp_iterations_max = report.qp_iterations_max.max(its);
@@ -407,6 +423,7 @@ impl Mpc {
                 break;
             }
         }
+        report.qp_work = spent.div_ceil(2);
         report.max_slack = self.slacks[..SLACKS_PER_NODE * n]
             .iter()
             .fold(0.0, |m: f64, s| m.max(*s));
@@ -422,7 +439,8 @@ impl Mpc {
     }
 
     /// Solves the QP in storage (as [`Mpc::build_qp`] left it) into `qp_step` and the
-    /// multipliers; returns the status and the QP iterations spent.
+    /// multipliers; returns the status, the QP iterations spent and their work (in half
+    /// units of the budget, see [`HARD_CHANGE_HALVES`]).
     ///
     /// With `hard_qp_first`, the QP is first solved with every slack fixed at zero (its
     /// columns dropped: the inputs alone, with the soft rows as hard ones). By exact-penalty
@@ -431,19 +449,20 @@ impl Mpc {
     /// and inputs) is non-negative, i.e. no group's multipliers outweigh the L1 penalty.
     /// Only when the hard QP is infeasible or a μ_s is negative is the soft QP solved. The
     /// hard QP has a quarter fewer variables and none of the slack bounds. Both together
-    /// spend at most `budget` QP iterations.
+    /// spend at most the QP's own iteration cap, and at most `budget` half units of work.
     fn solve_qp(
         &mut self,
         warm: &WorkingSet<QP_VARIABLES>,
         budget: u32,
         on_qp: &mut dyn FnMut(&MpcQpSolver),
-    ) -> (QpStatus, u32) {
+    ) -> (QpStatus, u32, u32) {
         let n = self.config.horizon;
         let nu = NUM_JOINTS * n;
         let nv = nu + SLACKS_PER_NODE * n;
         let m = self.config.qp_rows();
+        let cap = self.config.qp.max_iterations;
         let mut settings = self.config.qp;
-        settings.max_iterations = settings.max_iterations.min(budget);
+        settings.max_iterations = cap.min(budget / HARD_CHANGE_HALVES);
         let mut iterations = 0;
         // The soft QP's start: the given set, or the hard QP's own active set when that is
         // the better guess (below).
@@ -457,7 +476,7 @@ impl Mpc {
                 QpStatus::Optimal => {
                     if self.hard_solution_is_soft_optimal(nu, nv, m) {
                         self.take_hard_solution(nu, nv);
-                        return (status, iterations);
+                        return (status, iterations, HARD_CHANGE_HALVES * iterations);
                     }
                     // Unless the given set came from a soft QP (it then holds slack
                     // bounds and suits the soft QP better), start from the hard optimum's.
@@ -472,13 +491,16 @@ impl Mpc {
                 QpStatus::IterationLimit => {
                     // The budget is spent: the hard iterate, slacks at zero.
                     self.take_hard_solution(nu, nv);
-                    return (status, iterations);
+                    return (status, iterations, HARD_CHANGE_HALVES * iterations);
                 }
                 _ => {}
             }
             let _ = self.solver.set_dims(nv, m);
-            settings.max_iterations = settings.max_iterations.saturating_sub(iterations);
         }
+        let hard_work = HARD_CHANGE_HALVES * iterations;
+        settings.max_iterations = cap
+            .saturating_sub(iterations)
+            .min(budget.saturating_sub(hard_work) / SOFT_CHANGE_HALVES);
         // The soft QP, warm-started with every slack at its bound (entries already present
         // are skipped). Once a sample needed it, its later SQP steps go to it directly: the
         // hard attempt would most likely be rejected again.
@@ -489,9 +511,13 @@ impl Mpc {
         }
         let status = self.solver.solve(&settings, Some(&soft_warm));
         on_qp(&self.solver);
-        iterations += self.solver.iterations();
+        let soft = self.solver.iterations();
         self.qp_step[..nv].copy_from_slice(self.solver.x());
-        (status, iterations)
+        (
+            status,
+            iterations + soft,
+            hard_work + SOFT_CHANGE_HALVES * soft,
+        )
     }
 
     /// Whether the hard QP's solution is the soft QP's: every slack's bound multiplier is

@@ -120,8 +120,9 @@ pub struct SolverSection {
     pub sqp_tolerance: f64,
     /// Cap on QP working-set changes per SQP step.
     pub qp_max_iterations: u32,
-    /// Cap on the QP working-set changes of one sample, all SQP steps together (0: none);
-    /// bounds the worst-case time of a sample.
+    /// Cap on the QP work of one sample, all SQP steps together, in working-set changes of
+    /// the hard QP (a soft-QP change counts 1.5; 0: none); bounds the worst-case time of a
+    /// sample.
     pub qp_budget: u32,
     /// Instants inside the first interval at which the table and case constraints are
     /// imposed too (besides the nodes).

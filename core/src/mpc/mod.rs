@@ -54,13 +54,14 @@ use nalgebra::SMatrix;
 pub const MAX_ROWS_PER_NODE: usize = 24;
 /// Slack variables per node (joint group, Cartesian group).
 const SLACKS_PER_NODE: usize = 2;
-/// The QP work budget's unit ([`MpcConfig::qp_budget`]) in halves: a working-set change of
-/// the hard QP costs two halves, one of the soft QP three. The soft QP carries the slacks
-/// and about twice the active constraints (their bounds among them): over the recorded
-/// motions a soft QP costs 1.6–2.3 times a hard one per solve and 1.0–1.4 times per change
-/// (CPU time, least squares over 36 runs), about 1.5 times per change with its share of the
-/// solve. Counting its changes 1.5 times keeps the budget a bound on time.
+/// What a working-set change of the hard QP costs against the work budget
+/// ([`MpcConfig::qp_budget`]), counted in halves of the budget's unit: one unit.
 const HARD_CHANGE_HALVES: u32 = 2;
+/// What a working-set change of the soft QP costs, in the same halves: 1.5 units. The soft
+/// QP carries the slacks and about twice the active constraints (their bounds among them):
+/// over the recorded motions a soft QP costs 1.6–2.3 times a hard one per solve and
+/// 1.0–1.4 times per change (CPU time, least squares over 36 runs), about 1.5 times per
+/// change with its share of the solve. So the budget stays a bound on time.
 const SOFT_CHANGE_HALVES: u32 = 3;
 /// QP capacity: variables (inputs and slacks of the longest horizon).
 pub const QP_VARIABLES: usize = (NUM_JOINTS + SLACKS_PER_NODE) * MAX_HORIZON;

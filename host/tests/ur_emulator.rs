@@ -83,9 +83,14 @@ fn every_generation_round_trips_state_and_speedj() {
         assert_eq!(s0.safety_mode, SafetyMode::Normal);
         let s = stream(&mut c, qd, 0.6);
         assert!((s.qd - qd).amax() < 1e-3, "{v:?}: qd {:?}", s.qd);
-        // The client's view agrees with the emulator's own state within one stream period.
-        let truth = e.with_world(|w| w.plant.q());
-        assert!((s.q - truth).amax() < 0.3 * 0.02, "{v:?}");
+        // The client's view is the emulator's own state at the packet's controller time:
+        // the arm moves at qd, so its angles now, taken back to that time, are the packet's.
+        // (Comparing with the angles now would also time the machine: under load the last
+        // packet read can be tens of ms old.)
+        let (truth, now) = e.with_world(|w| (w.plant.q(), w.time));
+        let age = now - s.time;
+        assert!((0.0..0.5).contains(&age), "{v:?}: packet {age} s old");
+        assert!((s.q - (truth - qd * age)).amax() < 1e-3, "{v:?}");
         c.stopj(4.0).unwrap();
         std::thread::sleep(Duration::from_millis(300));
         assert!(wait_state(&c).qd.amax() < 1e-9);
@@ -202,21 +207,23 @@ fn packet_loss_thins_the_stream_without_breaking_it() {
     let e = emulator((5, 9));
     e.set_loss(0.5);
     let c = UrClient::connect(&client_config(&e)).unwrap();
-    let mut times = Vec::new();
-    let t0 = Instant::now();
-    while t0.elapsed() < Duration::from_millis(400) {
-        if let Ok(s) = c.state() {
-            if times.last() != Some(&s.time) {
-                times.push(s.time);
-            }
-        }
-        std::thread::sleep(Duration::from_micros(500));
-    }
-    // 500 Hz for 0.4 s ≈ 200 packets; about half arrive.
-    assert!(
-        times.len() > 40 && times.len() < 160,
-        "{} samples",
-        times.len()
+    std::thread::sleep(Duration::from_millis(400));
+    // Stop the stream (lose everything), let the client read what is still under way, and
+    // count: the client has had exactly the packets the loss let through. (Counting the
+    // states a polling loop sees would time the machine instead.)
+    e.set_loss(1.0);
+    std::thread::sleep(Duration::from_millis(100));
+    let (due, lost) = e.with_world(|w| w.stream_packets);
+    // 500 Hz for 0.4 s: about 200 packets due (fewer on a loaded machine), half of them lost.
+    assert!(due > 50, "{due} packets due");
+    let lost_share = (lost as f64) / (due as f64);
+    assert!((0.3..0.7).contains(&lost_share), "{lost} of {due} lost");
+    let delivered = due - lost;
+    std::thread::sleep(Duration::from_millis(100));
+    assert_eq!(
+        e.with_world(|w| w.stream_packets.0 - w.stream_packets.1),
+        delivered
     );
+    assert_eq!(c.packets_received(), delivered);
     assert!(c.is_healthy());
 }

@@ -127,6 +127,9 @@ pub struct World {
     pub script_errors: Vec<String>,
     /// Errors to report on the primary interface.
     pub outbox: Vec<String>,
+    /// State packets of the real-time and RTDE streams the emulator was due to send, and
+    /// how many of them the injected loss dropped.
+    pub stream_packets: (u64, u64),
     rng: u64,
 }
 
@@ -166,7 +169,10 @@ impl World {
 
     /// Whether to drop the next data packet (injected loss).
     pub fn lose_packet(&mut self) -> bool {
-        self.loss > 0.0 && self.uniform() < self.loss
+        let lose = self.loss > 0.0 && self.uniform() < self.loss;
+        self.stream_packets.0 += 1;
+        self.stream_packets.1 += u64::from(lose);
+        lose
     }
 
     fn apply(&mut self, cmd: ScriptCommand) {
@@ -322,6 +328,7 @@ impl Emulator {
             scripts_ok: 0,
             script_errors: Vec::new(),
             outbox: Vec::new(),
+            stream_packets: (0, 0),
             rng: 0x9E37_79B9_7F4A_7C15,
         };
         let shared = Arc::new(Shared {

@@ -72,6 +72,8 @@ pub enum Transport {
 #[derive(Default)]
 struct Latest {
     stream: Option<(RobotState, Instant)>,
+    /// State packets received.
+    packets: u64,
     protective_stopped: bool,
     emergency_stopped: bool,
     error: Option<String>,
@@ -285,6 +287,15 @@ impl UrClient {
         Ok(s)
     }
 
+    /// State packets received on the stream since connecting (with the time between two
+    /// states, a measure of the link: a UR controller sends at a fixed rate).
+    pub fn packets_received(&self) -> u64 {
+        self.latest
+            .lock()
+            .map(|l| l.packets)
+            .unwrap_or_else(|e| e.into_inner().packets)
+    }
+
     /// True while every reader is running.
     pub fn is_healthy(&self) -> bool {
         self.latest
@@ -330,7 +341,9 @@ fn stream_loop(
     while alive.load(Ordering::SeqCst) {
         match next() {
             Ok(Some(s)) => {
-                latest.lock().unwrap_or_else(|e| e.into_inner()).stream = Some((s, Instant::now()))
+                let mut l = latest.lock().unwrap_or_else(|e| e.into_inner());
+                l.stream = Some((s, Instant::now()));
+                l.packets += 1;
             }
             Ok(None) => {}
             Err(UrError::Io(e))

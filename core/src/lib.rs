@@ -8,8 +8,13 @@
 #![forbid(unsafe_code)]
 #![warn(missing_docs)]
 
+// The host build takes the compiler's square root (see `math::sqrt`); nothing else of std.
+#[cfg(feature = "std")]
+extern crate std;
+
 pub mod forecast;
 pub mod kinematics;
+mod math;
 pub mod mpc;
 pub mod obstacles;
 pub mod qp;

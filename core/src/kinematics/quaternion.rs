@@ -40,7 +40,7 @@ pub fn quat_from_rotation(r: &Mat3) -> Quat {
     let (m00, m11, m22) = (r[(0, 0)], r[(1, 1)], r[(2, 2)]);
     let trace = m00 + m11 + m22;
     let q = if trace >= m00 && trace >= m11 && trace >= m22 {
-        let s = 2.0 * libm::sqrt(1.0 + trace);
+        let s = 2.0 * crate::math::sqrt(1.0 + trace);
         Quat::new(
             0.25 * s,
             (r[(2, 1)] - r[(1, 2)]) / s,
@@ -48,7 +48,7 @@ pub fn quat_from_rotation(r: &Mat3) -> Quat {
             (r[(1, 0)] - r[(0, 1)]) / s,
         )
     } else if m00 >= m11 && m00 >= m22 {
-        let s = 2.0 * libm::sqrt(1.0 + m00 - m11 - m22);
+        let s = 2.0 * crate::math::sqrt(1.0 + m00 - m11 - m22);
         Quat::new(
             (r[(2, 1)] - r[(1, 2)]) / s,
             0.25 * s,
@@ -56,7 +56,7 @@ pub fn quat_from_rotation(r: &Mat3) -> Quat {
             (r[(0, 2)] + r[(2, 0)]) / s,
         )
     } else if m11 >= m22 {
-        let s = 2.0 * libm::sqrt(1.0 - m00 + m11 - m22);
+        let s = 2.0 * crate::math::sqrt(1.0 - m00 + m11 - m22);
         Quat::new(
             (r[(0, 2)] - r[(2, 0)]) / s,
             (r[(0, 1)] + r[(1, 0)]) / s,
@@ -64,7 +64,7 @@ pub fn quat_from_rotation(r: &Mat3) -> Quat {
             (r[(1, 2)] + r[(2, 1)]) / s,
         )
     } else {
-        let s = 2.0 * libm::sqrt(1.0 - m00 - m11 + m22);
+        let s = 2.0 * crate::math::sqrt(1.0 - m00 - m11 + m22);
         Quat::new(
             (r[(1, 0)] - r[(0, 1)]) / s,
             (r[(0, 2)] + r[(2, 0)]) / s,

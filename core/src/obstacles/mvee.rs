@@ -154,7 +154,7 @@ fn check_full_dimensional(points: &[Vec3]) -> Result<(Vec3, f64), GeometryError>
     if cov.determinant() <= 1e-12 * scale * scale * scale {
         return Err(GeometryError::DegenerateVertexSet);
     }
-    Ok((mean, libm::sqrt(scale)))
+    Ok((mean, crate::math::sqrt(scale)))
 }
 
 /// The Type-2 obstacle ellipsoid for an object with these vertices (m, base frame) and a

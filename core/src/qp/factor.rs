@@ -203,7 +203,7 @@ impl<const N: usize> Factor<N> {
             if !positive_pivot(h[j][j], h[j][j]) {
                 return Err(());
             }
-            self.u[j][j] = libm::sqrt(h[j][j]);
+            self.u[j][j] = crate::math::sqrt(h[j][j]);
             self.inv_diag[j] = 1.0 / self.u[j][j];
         }
         // The dense block from its last column back (right-looking): the strict lower
@@ -261,7 +261,7 @@ impl<const N: usize> Factor<N> {
         if !positive_pivot(s, hjj) {
             return Err(());
         }
-        let ujj = libm::sqrt(s);
+        let ujj = crate::math::sqrt(s);
         let inv = 1.0 / ujj;
         self.inv_diag[j] = inv;
         for (c, v) in col[..j].iter_mut().zip(&self.u[j][..j]) {
@@ -494,7 +494,7 @@ impl<const N: usize> Factor<N> {
         for i in 0..q {
             self.r[i][q] = column[i];
         }
-        self.r[q][q] = libm::sqrt(n2);
+        self.r[q][q] = crate::math::sqrt(n2);
         self.q = q + 1;
     }
 

@@ -312,7 +312,7 @@ impl<const N: usize, const M: usize> QpSolver<N, M> {
             let s = &mut self.row_support[i];
             *s = s.cut_to(n);
             let row = &self.problem.a[i];
-            let norm = libm::sqrt(s.dot(row, row));
+            let norm = crate::math::sqrt(s.dot(row, row));
             let (lo, hi) = (self.problem.lb_a[i], self.problem.ub_a[i]);
             if norm == 0.0 && zero_row_violated(lo, hi, settings) {
                 return Err(Status::Infeasible);
@@ -499,7 +499,7 @@ impl<const N: usize, const M: usize> QpSolver<N, M> {
                     self.factor.solve_ut(&mut self.w[..n]);
                     axpy(t, &self.w[..n], &mut self.x[..n]);
                     self.stepped = true;
-                    self.travelled += t * libm::sqrt(dot(&self.w[..n], &self.w[..n]));
+                    self.travelled += t * crate::math::sqrt(dot(&self.w[..n], &self.w[..n]));
                     slack += t * n2;
                 }
                 for k in 0..q {
@@ -570,7 +570,7 @@ impl<const N: usize, const M: usize> QpSolver<N, M> {
                 scanned
             };
             self.row_support[i] = support;
-            let norm = libm::sqrt(support.dot(row, row));
+            let norm = crate::math::sqrt(support.dot(row, row));
             if lo.is_nan() || hi.is_nan() || !norm.is_finite() {
                 return Err(Status::NumericalFailure);
             }
@@ -689,7 +689,7 @@ impl<const N: usize, const M: usize> QpSolver<N, M> {
             .zip(&before[..n])
             .map(|(a, b)| (a - b) * (a - b))
             .sum();
-        self.travelled += libm::sqrt(moved);
+        self.travelled += crate::math::sqrt(moved);
     }
 
     /// `rdir[..q]` ← the right-hand sides b_k of the active constraints.
@@ -927,8 +927,8 @@ impl<const N: usize, const M: usize> QpSolver<N, M> {
                 }
             }
         }
-        let r_norm = libm::sqrt(dot(&r[..n], &r[..n]));
-        let bound = (r_norm + libm::sqrt(r_norm * r_norm + 2.0 * modulus * gap)) / modulus;
+        let r_norm = crate::math::sqrt(dot(&r[..n], &r[..n]));
+        let bound = (r_norm + crate::math::sqrt(r_norm * r_norm + 2.0 * modulus * gap)) / modulus;
         bound.is_finite().then_some(bound)
     }
 

@@ -4,7 +4,8 @@
 //! 99th percentile and maximum of the MPC computation per control step and the deadline
 //! misses (steps longer than Ts = 100 ms) and steps over 2 ms; beside them the control
 //! thread's CPU time per step and the hypervisor's steal during each scenario, which tell
-//! the computation's own worst case from the machine's interruptions.
+//! the computation's own worst case from the machine's interruptions, and the lowest table
+//! clearance the timed closed loop kept (so that no figure is bought with safety).
 //!
 //! `cargo bench -p teleop-host --bench control_timing` (add `-- --no-stress` for a quiet run)
 
@@ -81,7 +82,7 @@ fn main() {
         }
     }
     println!(
-        "{:<40} {:>6} {:>8} {:>8} {:>8} {:>8} {:>6} {:>8} {:>8} {:>6} {:>6} {:>6}",
+        "{:<40} {:>6} {:>8} {:>8} {:>8} {:>8} {:>6} {:>8} {:>8} {:>6} {:>6} {:>8} {:>6}",
         "scenario",
         "steps",
         "mean µs",
@@ -93,6 +94,7 @@ fn main() {
         "cpu max",
         "misses",
         "budget",
+        "lowest z",
         "steal"
     );
     let mut all = Vec::new();
@@ -119,7 +121,7 @@ fn main() {
         let c = TimeStats::of(&cpu);
         let over = times.iter().filter(|v| **v > 2000.0).count();
         println!(
-            "{:<40} {:>6} {:>8.0} {:>8.0} {:>8.0} {:>8.0} {:>6} {:>8.0} {:>8.0} {:>6} {:>6} {:>6}",
+            "{:<40} {:>6} {:>8.0} {:>8.0} {:>8.0} {:>8.0} {:>6} {:>8.0} {:>8.0} {:>6} {:>6} {:>8.4} {:>6}",
             scenario.name(),
             times.len(),
             t.mean,
@@ -131,6 +133,7 @@ fn main() {
             c.max,
             result.summary.deadline_misses,
             result.summary.work_budget_steps,
+            result.summary.min_type1_z_m,
             steal_share(steal_before, steal_ticks())
         );
         all.extend(times);
@@ -153,7 +156,8 @@ fn main() {
     println!(
         "wall: µs per control step on the clock; cpu: the control thread's CPU time over the \
          same step (wall minus the time it was not running); budget: steps whose QP work \
-         budget ran out; steal: the share of the machine's CPU time its hypervisor took \
+         budget ran out; lowest z: the lowest table clearance of any test point (m; the bound \
+         is 0.15); steal: the share of the machine's CPU time its hypervisor took \
          during the scenario"
     );
     stop.store(true, Ordering::Relaxed);

@@ -208,22 +208,20 @@ fn packet_loss_thins_the_stream_without_breaking_it() {
     e.set_loss(0.5);
     let c = UrClient::connect(&client_config(&e)).unwrap();
     std::thread::sleep(Duration::from_millis(400));
-    // Stop the stream (lose everything), let the client read what is still under way, and
-    // count: the client has had exactly the packets the loss let through. (Counting the
-    // states a polling loop sees would time the machine instead.)
-    e.set_loss(1.0);
-    std::thread::sleep(Duration::from_millis(100));
-    let (due, lost) = e.with_world(|w| w.stream_packets);
+    // Stop the stream (lose everything from now on) and count what was due until now; then
+    // let the client read what is still under way: it has had exactly the packets the
+    // loss let through. (Counting the states a polling loop sees would time the machine.)
+    let (due, lost) = e.with_world(|w| {
+        w.loss = 1.0;
+        (w.packets_due, w.packets_lost)
+    });
     // 500 Hz for 0.4 s: about 200 packets due (fewer on a loaded machine), half of them lost.
     assert!(due > 50, "{due} packets due");
     let lost_share = (lost as f64) / (due as f64);
     assert!((0.3..0.7).contains(&lost_share), "{lost} of {due} lost");
-    let delivered = due - lost;
     std::thread::sleep(Duration::from_millis(100));
-    assert_eq!(
-        e.with_world(|w| w.stream_packets.0 - w.stream_packets.1),
-        delivered
-    );
+    let delivered = due - lost;
+    assert_eq!(e.with_world(|w| w.packets_due - w.packets_lost), delivered);
     assert_eq!(c.packets_received(), delivered);
     assert!(c.is_healthy());
 }

@@ -127,9 +127,10 @@ pub struct World {
     pub script_errors: Vec<String>,
     /// Errors to report on the primary interface.
     pub outbox: Vec<String>,
-    /// State packets of the real-time and RTDE streams the emulator was due to send, and
-    /// how many of them the injected loss dropped.
-    pub stream_packets: (u64, u64),
+    /// State packets of the real-time and RTDE streams the emulator was due to send.
+    pub packets_due: u64,
+    /// Of those, the packets the injected loss dropped.
+    pub packets_lost: u64,
     rng: u64,
 }
 
@@ -170,8 +171,8 @@ impl World {
     /// Whether to drop the next data packet (injected loss).
     pub fn lose_packet(&mut self) -> bool {
         let lose = self.loss > 0.0 && self.uniform() < self.loss;
-        self.stream_packets.0 += 1;
-        self.stream_packets.1 += u64::from(lose);
+        self.packets_due += 1;
+        self.packets_lost += u64::from(lose);
         lose
     }
 
@@ -328,7 +329,8 @@ impl Emulator {
             scripts_ok: 0,
             script_errors: Vec::new(),
             outbox: Vec::new(),
-            stream_packets: (0, 0),
+            packets_due: 0,
+            packets_lost: 0,
             rng: 0x9E37_79B9_7F4A_7C15,
         };
         let shared = Arc::new(Shared {

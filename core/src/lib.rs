@@ -5,12 +5,9 @@
 //! `heapless` containers) so the same code runs on the host and on a Cortex-M4F. Frames:
 //! the robot base frame has z up; lengths are metres, angles radians, time seconds.
 #![no_std]
-#![forbid(unsafe_code)]
+// One exception, proved sound where it stands: the x86-64 square root in `math`.
+#![deny(unsafe_code)]
 #![warn(missing_docs)]
-
-// The host build takes the compiler's square root (see `math::sqrt`); nothing else of std.
-#[cfg(feature = "std")]
-extern crate std;
 
 pub mod forecast;
 pub mod kinematics;

@@ -1,22 +1,28 @@
-//! Scalar functions whose best implementation depends on the build.
+//! Scalar functions whose best implementation depends on the target.
 
-/// √x (NaN for x < 0), correctly rounded either way.
+/// √x (NaN for x < 0), correctly rounded.
 ///
-/// With the `std` feature (the host) this is the compiler's own square root, which follows
-/// the target's instruction set. Without it, `libm::sqrt`: on x86-64 that is inline
-/// assembly in the legacy SSE encoding, and in a build for a CPU with AVX
-/// (`-C target-cpu=native`, say) every call then pays an SSE/AVX state transition, which
-/// made a control step 1.8 times slower on the CI machine.
+/// On x86-64 this is the SSE2 square-root intrinsic, which the compiler encodes for the
+/// instruction set of the build. `libm::sqrt` there is inline assembly in the legacy SSE
+/// encoding: in a build for a CPU with AVX (`-C target-cpu=native`, say) every call paid
+/// an SSE/AVX state transition, which made a control step 1.8 times slower on the CI
+/// machine. Elsewhere (the Cortex-M4F) it is `libm::sqrt`.
+#[cfg(target_arch = "x86_64")]
+#[inline]
+#[allow(unsafe_code)]
+pub fn sqrt(x: f64) -> f64 {
+    use core::arch::x86_64::{_mm_cvtsd_f64, _mm_set_sd, _mm_sqrt_pd};
+    // SAFETY: these intrinsics only require SSE2, which every x86-64 target has (it is
+    // part of the architecture's baseline, so the feature is enabled at compile time),
+    // and they work on registers alone: no memory is read or written.
+    unsafe { _mm_cvtsd_f64(_mm_sqrt_pd(_mm_set_sd(x))) }
+}
+
+/// √x (NaN for x < 0), correctly rounded.
+#[cfg(not(target_arch = "x86_64"))]
 #[inline]
 pub fn sqrt(x: f64) -> f64 {
-    #[cfg(feature = "std")]
-    {
-        x.sqrt()
-    }
-    #[cfg(not(feature = "std"))]
-    {
-        libm::sqrt(x)
-    }
+    libm::sqrt(x)
 }
 
 #[cfg(test)]

@@ -287,8 +287,8 @@ impl UrClient {
         Ok(s)
     }
 
-    /// State packets received on the stream since connecting (with the time between two
-    /// states, a measure of the link: a UR controller sends at a fixed rate).
+    /// State packets received on the stream since connecting (the controller sends at a
+    /// fixed rate, so against elapsed time this measures the link's loss).
     pub fn packets_received(&self) -> u64 {
         self.latest
             .lock()

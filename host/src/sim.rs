@@ -206,10 +206,12 @@ pub struct Summary {
     /// Position RMSE (m) over the steps whose reference is feasible within one horizon Tp
     /// either side (perfect tracking would meet the end effector's table and case
     /// constraints from t − Tp to t + Tp: the MPC reacts to what it foresees, and catches
-    /// up after the reference returns), after the first Tp.
-    pub tracking_rmse_pos_m: f64,
-    /// Orientation RMSE (deg) over the same steps.
-    pub tracking_rmse_rot_deg: f64,
+    /// up after the reference returns), after the first Tp. `None` (JSON `null`) when no
+    /// step qualifies: a recorded motion whose mapped hand never leaves the table's or the
+    /// case's forbidden zone for long enough has no such stretch.
+    pub tracking_rmse_pos_m: Option<f64>,
+    /// Orientation RMSE (deg) over the same steps; `None` when no step qualifies.
+    pub tracking_rmse_rot_deg: Option<f64>,
     /// Steps that entered the RMSE.
     pub tracking_steps: usize,
     /// Position RMSE (m) over all steps, feasible or not.
@@ -494,8 +496,8 @@ pub fn run(
     let (se_pos, se_rot, n_track) = feasible_tracking(&tracking, cfg.horizon);
     summary.tracking_steps = n_track;
     if n_track > 0 {
-        summary.tracking_rmse_pos_m = (se_pos / n_track as f64).sqrt();
-        summary.tracking_rmse_rot_deg = (se_rot / n_track as f64).sqrt();
+        summary.tracking_rmse_pos_m = Some((se_pos / n_track as f64).sqrt());
+        summary.tracking_rmse_rot_deg = Some((se_rot / n_track as f64).sqrt());
     }
     if steps > 0 {
         summary.tracking_rmse_pos_all_m = (se_pos_all / steps as f64).sqrt();

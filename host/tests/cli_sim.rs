@@ -134,3 +134,40 @@ fn sim_interrupted_writes_what_it_simulated() {
     assert!(String::from_utf8_lossy(&out.stdout).contains("interrupted"));
     let _ = std::fs::remove_dir_all(&dir);
 }
+
+#[test]
+fn sim_without_feasible_reference_reports_no_feasible_rmse() {
+    // The mapped punches keep the hand under the table bound: no stretch of the reference
+    // is feasible, so the feasible-reference RMSE is absent, not a perfect 0.
+    let dir = std::env::temp_dir().join(format!("teleop-sim-infeasible-{}", std::process::id()));
+    let _ = std::fs::remove_dir_all(&dir);
+    let clip = concat!(
+        env!("CARGO_MANIFEST_DIR"),
+        "/../tests/data/mocap/cmu_02_05_punch_strike_reach.csv"
+    );
+    let out = teleop(&[
+        "sim",
+        "--mocap",
+        clip,
+        "--arm",
+        "in-process",
+        "--duration",
+        "4",
+        "--quiet",
+        "--out",
+        dir.to_str().unwrap(),
+    ]);
+    common::assert_success(&out);
+    let stdout = String::from_utf8_lossy(&out.stdout);
+    assert!(
+        stdout.contains("no stretch of feasible reference"),
+        "stdout: {stdout}"
+    );
+    let summary: serde_json::Value =
+        serde_json::from_str(&std::fs::read_to_string(dir.join("summary.json")).unwrap()).unwrap();
+    assert_eq!(summary["tracking_steps"], 0);
+    assert!(summary["tracking_rmse_pos_m"].is_null());
+    assert!(summary["tracking_rmse_rot_deg"].is_null());
+    assert!(summary["tracking_rmse_pos_all_m"].as_f64().unwrap() > 0.1);
+    let _ = std::fs::remove_dir_all(&dir);
+}

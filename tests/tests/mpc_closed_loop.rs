@@ -24,7 +24,7 @@ fn simulate(scenario: &dyn Scenario, duration: f64) -> Summary {
 
 fn print(summary: &Summary) {
     println!(
-        "{}: z_min {:.4} m, δ_min {:.4}, |det J|_min {:.3e}, |u|max {:.3}, plant |θ̈|max {:.3}, |θ̇|max {:.3}, RMSE {:.1} mm / {:.2}° over {} steps, solve mean {:.0} µs, failed {}",
+        "{}: z_min {:.4} m, δ_min {:.4}, |det J|_min {:.3e}, |u|max {:.3}, plant |θ̈|max {:.3}, |θ̇|max {:.3}, RMSE {} over {} steps, solve mean {:.0} µs, failed {}",
         summary.scenario,
         summary.min_type1_z_m,
         summary.min_type2_delta,
@@ -32,8 +32,10 @@ fn print(summary: &Summary) {
         summary.max_joint_accel,
         summary.max_plant_accel,
         summary.max_joint_speed,
-        summary.tracking_rmse_pos_m * 1e3,
-        summary.tracking_rmse_rot_deg,
+        match (summary.tracking_rmse_pos_m, summary.tracking_rmse_rot_deg) {
+            (Some(p), Some(r)) => format!("{:.1} mm / {:.2}°", p * 1e3, r),
+            _ => "n/a".into(),
+        },
         summary.tracking_steps,
         summary.solve_us.mean,
         summary.failed_steps,
@@ -82,16 +84,12 @@ fn paper_case_study_tracks_and_keeps_every_constraint() {
     assert!(s.constraints["type1_z_p3"].worst < 0.1501);
     assert!(s.tracking_steps > 100);
     // ... and where it is feasible the arm follows it.
-    assert!(
-        s.tracking_rmse_pos_m <= 0.02,
-        "position RMSE {}",
-        s.tracking_rmse_pos_m
+    let (pos, rot) = (
+        s.tracking_rmse_pos_m.unwrap(),
+        s.tracking_rmse_rot_deg.unwrap(),
     );
-    assert!(
-        s.tracking_rmse_rot_deg <= 2.0,
-        "orientation RMSE {}",
-        s.tracking_rmse_rot_deg
-    );
+    assert!(pos <= 0.02, "position RMSE {pos}");
+    assert!(rot <= 2.0, "orientation RMSE {rot}");
 }
 
 fn mocap(name: &str) -> SampledScenario {

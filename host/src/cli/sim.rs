@@ -205,10 +205,22 @@ pub fn run_cli(args: &SimArgs) -> Result<()> {
     let s = &result.summary;
     let mut out = std::io::stdout().lock();
     // A closed pipe (`| head`) is not an error worth a panic: the files are written.
+    let tracking = match (s.tracking_rmse_pos_m, s.tracking_rmse_rot_deg) {
+        (Some(pos), Some(rot)) => format!(
+            "tracking RMSE {:.1} mm / {:.2}° over {} steps of feasible reference",
+            pos * 1e3,
+            rot,
+            s.tracking_steps
+        ),
+        _ => format!(
+            "no stretch of feasible reference (tracking RMSE over all steps {:.0} mm)",
+            s.tracking_rmse_pos_all_m * 1e3
+        ),
+    };
     let _ = writeln!(
         out,
-        "{}: {} steps; tracking RMSE {:.1} mm / {:.2}° (feasible reference); lowest table z {:.4} m; lowest δ {:.3}; solve µs mean {:.0} p99 {:.0} max {:.0}; deadline misses {}; work budget spent {}",
-        s.scenario, s.steps, s.tracking_rmse_pos_m * 1e3, s.tracking_rmse_rot_deg,
+        "{}: {} steps; {tracking}; lowest table z {:.4} m; lowest δ {:.3}; solve µs mean {:.0} p99 {:.0} max {:.0}; deadline misses {}; work budget spent {}",
+        s.scenario, s.steps,
         s.min_type1_z_m, s.min_type2_delta, s.solve_us.mean, s.solve_us.p99, s.solve_us.max, s.deadline_misses,
         s.work_budget_steps
     );

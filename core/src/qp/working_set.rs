@@ -16,7 +16,10 @@ pub enum ActiveConstraint {
 /// A set of at most `N` active constraints (the linearly independent ones holding with
 /// equality at a solution). Returned by the solver; pass it back to warm-start the next
 /// QP of a sequence (the next SQP step or the next MPC sample).
-#[derive(Clone, Debug, PartialEq, Eq)]
+///
+/// Two sets are equal when they list the same constraints in the same order (storage past
+/// the length is not compared).
+#[derive(Clone)]
 pub struct WorkingSet<const N: usize> {
     items: [ActiveConstraint; N],
     len: usize,
@@ -62,8 +65,41 @@ impl<const N: usize> WorkingSet<N> {
     }
 }
 
+impl<const N: usize> PartialEq for WorkingSet<N> {
+    fn eq(&self, other: &Self) -> bool {
+        self.as_slice() == other.as_slice()
+    }
+}
+
+impl<const N: usize> Eq for WorkingSet<N> {}
+
+impl<const N: usize> core::fmt::Debug for WorkingSet<N> {
+    fn fmt(&self, f: &mut core::fmt::Formatter<'_>) -> core::fmt::Result {
+        f.debug_list().entries(self.as_slice()).finish()
+    }
+}
+
 impl<const N: usize> Default for WorkingSet<N> {
     fn default() -> Self {
         Self::new()
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn equality_ignores_storage_past_the_length() {
+        let mut a = WorkingSet::<4>::new();
+        a.push(ActiveConstraint::UpperRow(2));
+        a.push(ActiveConstraint::LowerBound(1));
+        a.clear();
+        a.push(ActiveConstraint::UpperRow(2));
+        let mut b = WorkingSet::<4>::new();
+        b.push(ActiveConstraint::UpperRow(2));
+        assert_eq!(a, b);
+        b.push(ActiveConstraint::LowerRow(0));
+        assert_ne!(a, b);
     }
 }

@@ -131,6 +131,11 @@ fn captured_qps(seconds: f64, every: usize) -> Vec<(QpRecord, Vec<f64>)> {
         count += 1;
         if count % every == 0 && solver.status() == teleop_core::qp::Status::Optimal {
             let n = solver.problem().n();
+            eprintln!(
+                "DBG n {n} status {:?} its {}",
+                solver.status(),
+                solver.iterations()
+            );
             out.push((
                 record_of(solver, format!("qp{count}")),
                 solver.x()[..n].to_vec(),
@@ -290,10 +295,10 @@ fn qp_gradient_is_the_merit_gradient() {
     );
 }
 
-/// Solving each QP hard-first (slacks fixed at zero, kept when the slacks' bound
-/// multipliers come out non-negative) gives the soft QP's optimum: in closed loop on the
-/// case study and on a recorded motion that presses the arm onto the table, the plans of
-/// the two formulations agree at every sample.
+/// Solving each QP with only the slacks it needs (first none; the others fixed at zero,
+/// kept so when their bound multipliers come out non-negative) gives the soft QP's optimum:
+/// in closed loop on the case study and on a recorded motion that presses the arm onto the
+/// table, the plans of the two formulations agree at every sample.
 #[test]
 fn hard_first_qps_give_the_soft_qps_plans() {
     let scenarios: Vec<Box<dyn Scenario>> = vec![
@@ -328,8 +333,9 @@ fn hard_first_qps_give_the_soft_qps_plans() {
 }
 
 /// From a state with the end effector 5 cm under the table bound, at rest, the table rows
-/// cannot be met at the first nodes: the hard QP is infeasible and the soft one takes over
-/// (slacks come out positive), with the same plans as the soft-only formulation.
+/// cannot be met at the first nodes: the hard QP is infeasible and the slacks of the rows
+/// that block it come in (they come out positive), without all the others, and the plans
+/// are the soft-only formulation's.
 #[test]
 fn hard_first_falls_back_to_the_soft_qp_when_the_constraints_cannot_be_met() {
     let arm = teleop_core::kinematics::Arm::ur5();
@@ -347,12 +353,24 @@ fn hard_first_falls_back_to_the_soft_qp_when_the_constraints_cannot_be_met() {
     let mut soft = Box::new(Mpc::new(soft_cfg).unwrap());
     let mut plant = SimulatedUr5::new(PlantConfig::default(), theta);
     let mut softened = 0;
+    // Variables of the QPs the hard-first controller solved with some but not all slacks.
+    let mut partial = 0;
     for _ in 0..10 {
         let state = RobotState {
             theta: plant.q(),
             theta_dot: plant.qd(),
         };
-        let a = hard_first.step(&state, &forecast[..10]);
+        let a = hard_first.step_observed(&state, &forecast[..10], &mut |solver| {
+            let n = solver.problem().n();
+            eprintln!(
+                "DBG n {n} status {:?} its {}",
+                solver.status(),
+                solver.iterations()
+            );
+            if n > 60 && n < 80 {
+                partial += 1;
+            }
+        });
         let b = soft.step(&state, &forecast[..10]);
         assert!(a.status.is_ok() && b.status.is_ok(), "{a:?} {b:?}");
         if a.max_slack > 1e-6 {
@@ -367,6 +385,7 @@ fn hard_first_falls_back_to_the_soft_qp_when_the_constraints_cannot_be_met() {
         }
     }
     assert!(softened >= 1, "the soft QP was never needed");
+    assert!(partial >= 1, "no QP carried only some of the slacks");
 }
 
 /// The obstacle rows inside the first interval are the linearization, in the first node's

@@ -72,9 +72,10 @@ pub struct MpcConfig {
     /// Line search of each SQP step: when the full step does not lower the exact-penalty
     /// merit, it is halved up to this many times (0: always take full steps).
     pub max_step_halvings: u32,
-    /// Solve each QP first with the slacks fixed at zero, and the soft QP only when that
-    /// is infeasible or its multipliers outweigh the L1 penalty: the same optimum, found on
-    /// a smaller QP whenever the constraints can be met (see `Mpc` for the argument).
+    /// Solve each QP first with the slacks fixed at zero, and bring in only the slacks whose
+    /// rows' multipliers outweigh the L1 penalty (or, when it is infeasible, those of the
+    /// rows that block it): the same optimum, found on a smaller QP (see `Mpc` for the
+    /// argument). Off: every QP carries every slack.
     pub hard_qp_first: bool,
     /// Most QP work one sample may spend over all its SQP steps (hard-first attempts
     /// included), in working-set changes of the hard QP; a change of the soft QP, which

@@ -23,9 +23,10 @@
 //! penalty plus a small quadratic one: whenever a plan meeting every constraint exists, the
 //! optimum meets them exactly; otherwise it violates them as little as the penalty allows.
 //! One slack per group and node (rather than per row) keeps the QP at 8N variables, and
-//! each QP is tried first with the slacks fixed at zero (6N variables): by the same
-//! exact-penalty argument its solution is the soft QP's whenever the slacks' multipliers
-//! allow, and the soft QP is solved only when they do not (see `Mpc::solve_qp`).
+//! each QP carries only the slacks it needs, the others fixed at zero and left out; it is
+//! tried first with none (6N variables): by the same exact-penalty argument its solution
+//! is the soft QP's whenever the left-out slacks' multipliers allow, and the slacks whose
+//! multipliers do not join for another attempt (see `Mpc::solve_qp`).
 //!
 //! **Iteration.** Up to `sqp_iterations` Gauss–Newton steps per sample, each a QP solved by
 //! the in-house dual active-set solver; the plan is warm-started by shifting the previous
@@ -40,6 +41,7 @@
 
 pub mod config;
 pub mod merit;
+mod slacks;
 
 pub use config::{ConfigError, Forecast, MpcConfig, MAX_HORIZON, MAX_INTERVAL_CHECKS};
 
@@ -49,6 +51,7 @@ use crate::kinematics::{ur_manipulability, Arm, JointFrames};
 use crate::qp::{ActiveConstraint, QpSolver, Status as QpStatus, WorkingSet};
 use crate::types::{Joints, NUM_JOINTS};
 use nalgebra::SMatrix;
+use slacks::{RowSlack, SlackSet};
 
 /// Most constraint rows per node.
 pub const MAX_ROWS_PER_NODE: usize = 24;
@@ -57,11 +60,12 @@ const SLACKS_PER_NODE: usize = 2;
 /// What a working-set change of the hard QP costs against the work budget
 /// ([`MpcConfig::qp_budget`]), counted in halves of the budget's unit: one unit.
 const HARD_CHANGE_HALVES: u32 = 2;
-/// What a working-set change of the soft QP costs, in the same halves: 1.5 units. The soft
-/// QP carries the slacks and about twice the active constraints (their bounds among them):
-/// over the recorded motions a soft QP costs 1.6–2.3 times a hard one per solve and
-/// 1.0–1.4 times per change (CPU time, least squares over 36 runs), about 1.5 times per
-/// change with its share of the solve. So the budget stays a bound on time.
+/// What a working-set change of a QP with slacks costs, in the same halves: 1.5 units. The
+/// QP with every slack carries about twice the active constraints (their bounds among
+/// them): over the recorded motions it cost 1.6–2.3 times a hard QP per solve and 1.0–1.4
+/// times per change (CPU time, least squares over 36 runs), about 1.5 times per change with
+/// its share of the solve. A QP with only some slacks costs less, so the budget stays a
+/// bound on time.
 const SOFT_CHANGE_HALVES: u32 = 3;
 /// QP capacity: variables (inputs and slacks of the longest horizon).
 pub const QP_VARIABLES: usize = (NUM_JOINTS + SLACKS_PER_NODE) * MAX_HORIZON;
@@ -185,9 +189,14 @@ pub struct Mpc {
     plan: [Joints; MAX_HORIZON],
     slacks: [f64; SLACKS_PER_NODE * MAX_HORIZON],
     has_plan: bool,
-    /// A soft QP was solved in this sample: later SQP steps skip the hard attempt.
-    soft_this_sample: bool,
+    /// The slacks this sample's QPs have needed so far (bit s: slack s, see
+    /// [`SlackSet`]): later SQP steps start with them in.
+    needed_slacks: SlackSet,
+    /// The working set of the last QP, in the default layout (slack s is variable
+    /// 6N + s): the warm start of the next.
     working_set: WorkingSet<QP_VARIABLES>,
+    /// Each row's slack and its coefficient (set by the structural pass of `fill_qp`).
+    row_slack: [RowSlack; QP_ROWS],
     nodes: [Node; MAX_HORIZON],
     solver: MpcQpSolver,
     /// The last accepted QP solution in the full (soft) variables: input changes, then
@@ -219,8 +228,9 @@ impl Mpc {
             plan: [Joints::zeros(); MAX_HORIZON],
             slacks: [0.0; SLACKS_PER_NODE * MAX_HORIZON],
             has_plan: false,
-            soft_this_sample: false,
+            needed_slacks: SlackSet::NONE,
             working_set: WorkingSet::new(),
+            row_slack: [RowSlack::NONE; QP_ROWS],
             nodes: [Node::ZERO; MAX_HORIZON],
             solver: QpSolver::new(),
             qp_step: [0.0; QP_VARIABLES],
@@ -334,7 +344,7 @@ impl Mpc {
             self.shift();
         }
         self.has_plan = true;
-        self.soft_this_sample = false;
+        self.needed_slacks = SlackSet::NONE;
         let finite_state = state
             .theta
             .iter()
@@ -414,7 +424,6 @@ impl Mpc {
             current_merit = trial_merit;
             let step = self.apply_step(alpha);
             report.step_fraction = alpha;
-            self.working_set = self.solver.working_set().clone();
             report.last_step = step;
             if report.status != MpcStatus::SqpIterationLimit {
                 continue;
@@ -439,18 +448,26 @@ impl Mpc {
         report.speed_command = state.theta_dot + self.plan[0] * self.config.ts;
     }
 
-    /// Solves the QP in storage (as [`Mpc::build_qp`] left it) into `qp_step` and the
-    /// multipliers; returns the status, the QP iterations spent and their work (in half
-    /// units of the budget, see [`HARD_CHANGE_HALVES`]).
+    /// Solves the QP in storage (as [`Mpc::build_qp`] left it) into `qp_step`, its
+    /// working set into `working_set` (both in the default layout); returns the status, the
+    /// QP iterations spent and their work (in half units of the budget, see
+    /// [`HARD_CHANGE_HALVES`]).
     ///
-    /// With `hard_qp_first`, the QP is first solved with every slack fixed at zero (its
-    /// columns dropped: the inputs alone, with the soft rows as hard ones). By exact-penalty
-    /// duality that solution is the soft QP's optimum exactly when each slack's bound
-    /// multiplier μ_s = L1 − Σ_r λ_r a_rs (the rows sharing it; H does not couple slacks
-    /// and inputs) is non-negative, i.e. no group's multipliers outweigh the L1 penalty.
-    /// Only when the hard QP is infeasible or a μ_s is negative is the soft QP solved. The
-    /// hard QP has a quarter fewer variables and none of the slack bounds. Both together
-    /// spend at most the QP's own iteration cap, and at most `budget` half units of work.
+    /// With `hard_qp_first`, the QP is solved with only the slacks it needs; every other
+    /// slack is fixed at zero, its column dropped. The first attempt of a sample has none
+    /// (the inputs alone, the soft rows as hard ones). By exact-penalty duality a solution
+    /// with the slacks of a set F is the full soft QP's optimum exactly when every slack s
+    /// outside F has a non-negative bound multiplier μ_s = L1 − Σ_r λ_r a_rs (over the rows
+    /// sharing it; H does not couple slacks and inputs), i.e. no group's multipliers
+    /// outweigh the L1 penalty. The slacks whose μ_s is negative join F and the QP is
+    /// solved again, warm; an infeasible attempt brings in the slacks of the rows that
+    /// block it (in its final working set or violated by its last iterate; every slack
+    /// when that finds none, or when all of them were in already). A sample's later
+    /// SQP steps start with the slacks its earlier ones needed. A slack costs a column and,
+    /// at zero, an active bound: the full soft QP of 8N variables carries 2N of both, while
+    /// a recorded motion's soft QPs end with one or two slacks above zero. All attempts
+    /// together spend at most the QP's own iteration cap, and at most `budget` half units
+    /// of work.
     fn solve_qp(
         &mut self,
         warm: &WorkingSet<QP_VARIABLES>,
@@ -459,90 +476,141 @@ impl Mpc {
     ) -> (QpStatus, u32, u32) {
         let n = self.config.horizon;
         let nu = NUM_JOINTS * n;
-        let nv = nu + SLACKS_PER_NODE * n;
-        let m = self.config.qp_rows();
+        let all = SlackSet::all(SLACKS_PER_NODE * n);
         let cap = self.config.qp.max_iterations;
         let mut settings = self.config.qp;
-        settings.max_iterations = cap.min(budget / HARD_CHANGE_HALVES);
-        let mut iterations = 0;
-        // The soft QP's start: the given set, or the hard QP's own active set when that is
-        // the better guess (below).
-        let mut soft_start = None;
-        if self.config.hard_qp_first && !self.soft_this_sample {
-            let _ = self.solver.set_dims(nu, m);
-            let status = self.solver.solve(&settings, Some(warm));
+        let mut slacks = if self.config.hard_qp_first {
+            self.needed_slacks
+        } else {
+            all
+        };
+        let mut start = warm.clone();
+        let (mut iterations, mut work) = (0, 0);
+        loop {
+            let halves = if slacks.is_empty() {
+                HARD_CHANGE_HALVES
+            } else {
+                SOFT_CHANGE_HALVES
+            };
+            settings.max_iterations = cap
+                .saturating_sub(iterations)
+                .min(budget.saturating_sub(work) / halves);
+            self.lay_out_slacks(slacks);
+            // Every slack starts at its bound (entries already present are skipped): free,
+            // it would start at −L1/L2, far below it.
+            let mut laid = slacks.laid_out(&start, nu);
+            for c in 0..slacks.len() {
+                laid.push(ActiveConstraint::LowerBound((nu + c) as u16));
+            }
+            let status = self.solver.solve(&settings, Some(&laid));
             on_qp(&self.solver);
-            iterations += self.solver.iterations();
-            match status {
-                QpStatus::Optimal => {
-                    if self.hard_solution_is_soft_optimal(nu, nv, m) {
-                        self.take_hard_solution(nu, nv);
-                        return (status, iterations, HARD_CHANGE_HALVES * iterations);
-                    }
-                    // Unless the given set came from a soft QP (it then holds slack
-                    // bounds and suits the soft QP better), start from the hard optimum's.
-                    let from_soft = warm
-                        .as_slice()
-                        .iter()
-                        .any(|c| matches!(c, ActiveConstraint::LowerBound(j) if *j as usize >= nu));
-                    if !from_soft {
-                        soft_start = Some(self.solver.working_set().clone());
+            let its = self.solver.iterations();
+            iterations += its;
+            work += halves * its;
+            start = slacks.in_default_layout(self.solver.working_set(), nu);
+            let more = match status {
+                QpStatus::Optimal => self.slacks_wanted(slacks),
+                QpStatus::IterationLimit => SlackSet::NONE,
+                QpStatus::Infeasible if slacks != all => {
+                    let blocking = self.slacks_of_blocking_rows(slacks);
+                    if blocking.is_empty() {
+                        all
+                    } else {
+                        blocking
                     }
                 }
-                QpStatus::IterationLimit => {
-                    // The budget is spent: the hard iterate, slacks at zero.
-                    self.take_hard_solution(nu, nv);
-                    return (status, iterations, HARD_CHANGE_HALVES * iterations);
+                _ if slacks != all => all,
+                _ => SlackSet::NONE,
+            };
+            if more.is_empty() {
+                self.needed_slacks = slacks;
+                self.working_set = start;
+                let x = self.solver.x();
+                self.qp_step[..nu].copy_from_slice(&x[..nu]);
+                for s in 0..all.len() {
+                    self.qp_step[nu + s] = slacks.column(s).map_or(0.0, |c| x[nu + c]);
                 }
-                _ => {}
+                return (status, iterations, work);
             }
-            let _ = self.solver.set_dims(nv, m);
+            slacks = slacks.union(more);
         }
-        let hard_work = HARD_CHANGE_HALVES * iterations;
-        settings.max_iterations = cap
-            .saturating_sub(iterations)
-            .min(budget.saturating_sub(hard_work) / SOFT_CHANGE_HALVES);
-        // The soft QP, warm-started with every slack at its bound (entries already present
-        // are skipped). Once a sample needed it, its later SQP steps go to it directly: the
-        // hard attempt would most likely be rejected again.
-        self.soft_this_sample = true;
-        let mut soft_warm = soft_start.unwrap_or_else(|| warm.clone());
-        for j in nu..nv {
-            soft_warm.push(ActiveConstraint::LowerBound(j as u16));
-        }
-        let status = self.solver.solve(&settings, Some(&soft_warm));
-        on_qp(&self.solver);
-        let soft = self.solver.iterations();
-        self.qp_step[..nv].copy_from_slice(self.solver.x());
-        (
-            status,
-            iterations + soft,
-            hard_work + SOFT_CHANGE_HALVES * soft,
-        )
     }
 
-    /// Whether the hard QP's solution is the soft QP's: every slack's bound multiplier is
-    /// non-negative (see [`Mpc::solve_qp`]).
-    fn hard_solution_is_soft_optimal(&self, nu: usize, nv: usize, m: usize) -> bool {
+    /// Writes the slack columns of A for the layout of `slacks` (the i-th slack of the set
+    /// in column 6N + i, each row's coefficient where its own slack sits, zeros elsewhere)
+    /// and sets the QP's size to the inputs and those slacks.
+    fn lay_out_slacks(&mut self, slacks: SlackSet) {
+        let nu = NUM_JOINTS * self.config.horizon;
+        let m = self.config.qp_rows();
+        let k = slacks.len();
+        // The rows' structural sparsity covers every slack column (see `fill_qp`).
+        let qp = self.solver.problem_mut_same_pattern();
+        for (row, entry) in qp.a.iter_mut().zip(&self.row_slack).take(m) {
+            row[nu..nu + k].fill(0.0);
+            if let Some(c) = slacks.column(entry.slack as usize) {
+                row[nu + c] = entry.coefficient;
+            }
+        }
+        let _ = self.solver.set_dims(nu + k, m);
+    }
+
+    /// After an infeasible attempt, the slacks outside `slacks` of the rows that proved it:
+    /// those in the final working set, and the one its last iterate violates most (the
+    /// row no step could bring in).
+    fn slacks_of_blocking_rows(&self, slacks: SlackSet) -> SlackSet {
         let p = self.solver.problem();
-        let lambda_rows = self.solver.lambda_rows();
-        let tolerance = self.config.qp.dual_tolerance * (1.0 + self.config.slack_l1);
-        let mut mu = [0.0; QP_VARIABLES];
-        mu[nu..nv].copy_from_slice(&p.g[nu..nv]);
-        for (r, &l) in lambda_rows.iter().enumerate().take(m) {
-            if l != 0.0 {
-                for (j, mu_j) in mu.iter_mut().enumerate().take(nv).skip(nu) {
-                    *mu_j -= l * p.a[r][j];
-                }
+        let (n, m) = (p.n(), p.m());
+        let x = &self.solver.x()[..n];
+        let mut rows = SlackSet::NONE;
+        for c in self.solver.working_set().as_slice() {
+            if let ActiveConstraint::LowerRow(r) | ActiveConstraint::UpperRow(r) = *c {
+                rows = rows.union(SlackSet::one(self.row_slack[r as usize].slack as usize));
             }
         }
-        !mu[nu..nv].iter().any(|&v| v < -tolerance)
+        let mut worst = (0.0, None);
+        for r in 0..m {
+            let row = &p.a[r][..n];
+            let norm = crate::math::sqrt(row.iter().map(|a| a * a).sum());
+            if norm == 0.0 {
+                continue;
+            }
+            let value: f64 = row.iter().zip(x).map(|(a, x)| a * x).sum();
+            let violation = (p.lb_a[r] - value).max(value - p.ub_a[r]) / norm;
+            if violation > worst.0 {
+                worst = (violation, Some(r));
+            }
+        }
+        if let (_, Some(r)) = worst {
+            rows = rows.union(SlackSet::one(self.row_slack[r].slack as usize));
+        }
+        rows.without(slacks)
     }
 
-    /// Takes the hard QP's iterate as the step, with the slacks at zero.
-    fn take_hard_solution(&mut self, nu: usize, nv: usize) {
-        self.qp_step[..nu].copy_from_slice(self.solver.x());
-        self.qp_step[nu..nv].fill(0.0);
+    /// The slacks outside `slacks` whose bound multiplier μ_s = L1 − Σ_r λ_r a_rs, at the
+    /// solution in the solver, is negative (see [`Mpc::solve_qp`]).
+    fn slacks_wanted(&self, slacks: SlackSet) -> SlackSet {
+        let n = self.config.horizon;
+        let m = self.config.qp_rows();
+        let tolerance = self.config.qp.dual_tolerance * (1.0 + self.config.slack_l1);
+        let mut pull = [0.0; SLACKS_PER_NODE * MAX_HORIZON];
+        for (&l, entry) in self
+            .solver
+            .lambda_rows()
+            .iter()
+            .zip(&self.row_slack)
+            .take(m)
+        {
+            if l != 0.0 {
+                pull[entry.slack as usize] += l * entry.coefficient;
+            }
+        }
+        let mut wanted = SlackSet::NONE;
+        for (s, p) in pull.iter().enumerate().take(SLACKS_PER_NODE * n) {
+            if !slacks.contains(s) && self.config.slack_l1 - p < -tolerance {
+                wanted = wanted.union(SlackSet::one(s));
+            }
+        }
+        wanted
     }
 
     /// The plan moved by `alpha` times the QP's step, into `out` (within the input bound).
@@ -608,13 +676,16 @@ impl Mpc {
     }
 
     /// Predicts the states of the current plan and linearizes the problem around them into
-    /// the solver's QP (in the plan change Δu and the absolute slacks).
+    /// the solver's QP (in the plan change Δu and the absolute slacks). The slack columns
+    /// are written per attempt by [`Mpc::lay_out_slacks`].
     ///
     /// The rows keep one sparsity for good (a row of node k reaches the inputs of nodes
-    /// 0..k, and one slack), so the solver is told so and spared scanning A for it; the
-    /// first build writes the structure itself for the solver to scan (every Cartesian
+    /// 0..k, and a slack column), so the solver is told so and spared scanning A for it;
+    /// the first build writes the structure itself for the solver to scan (every Cartesian
     /// gradient entry set to one, since a true gradient entry can be exactly zero at one
-    /// state and not at the next).
+    /// state and not at the next, and every slack column, since a QP with some of the
+    /// slacks puts a row's slack in any of the first ones). A QP without slacks never reads
+    /// those columns.
     fn build_qp(&mut self, state: &RobotState, forecast: &[Pose]) {
         if !self.row_pattern_scanned {
             self.fill_qp(state, forecast, true);
@@ -709,7 +780,11 @@ impl Mpc {
                         for j in 0..k {
                             a[j * NUM_JOINTS + i] = ts;
                         }
-                        a[slack_joint] = -side;
+                        a[nu..nv].fill(1.0);
+                        self.row_slack[row] = RowSlack {
+                            slack: (slack_joint - nu) as u8,
+                            coefficient: -side,
+                        };
                     }
                     set_one_sided(qp, row, side, cfg.speed_limit, node_theta_dot[i]);
                     row += 1;
@@ -723,7 +798,11 @@ impl Mpc {
                         for j in 0..k {
                             a[j * NUM_JOINTS + i] = coeff(k - j);
                         }
-                        a[slack_joint] = -side;
+                        a[nu..nv].fill(1.0);
+                        self.row_slack[row] = RowSlack {
+                            slack: (slack_joint - nu) as u8,
+                            coefficient: -side,
+                        };
                     }
                     let bound = if side > 0.0 {
                         cfg.joint_upper[i]
@@ -735,6 +814,7 @@ impl Mpc {
                 }
             }
             // Cartesian rows: value + ∇valueᵀ δθ_k + s_cart ≥ bound.
+            let row_slack = &mut self.row_slack;
             let mut cartesian_row = |gradient: &Joints, margin: f64, row: &mut usize| {
                 let gradient = if structural {
                     &Joints::repeat(1.0)
@@ -748,7 +828,13 @@ impl Mpc {
                         a[j * NUM_JOINTS + i] = c * gradient[i];
                     }
                 }
-                a[slack_cart] = 1.0;
+                if structural {
+                    a[nu..nv].fill(1.0);
+                    row_slack[*row] = RowSlack {
+                        slack: (slack_cart - nu) as u8,
+                        coefficient: 1.0,
+                    };
+                }
                 qp.lb_a[*row] = -margin;
                 qp.ub_a[*row] = f64::INFINITY;
                 *row += 1;
@@ -779,7 +865,13 @@ impl Mpc {
                 for i in 0..NUM_JOINTS {
                     a[i] = if structural { 1.0 } else { c * gradient[i] };
                 }
-                a[slack_cart] = 1.0;
+                if structural {
+                    a[nu..nv].fill(1.0);
+                    self.row_slack[row] = RowSlack {
+                        slack: (slack_cart - nu) as u8,
+                        coefficient: 1.0,
+                    };
+                }
                 qp.lb_a[row] = -margin;
                 qp.ub_a[row] = f64::INFINITY;
                 row += 1;
@@ -860,6 +952,7 @@ impl Mpc {
             return None;
         }
         self.build_qp(state, &forecast[..n]);
+        self.lay_out_slacks(SlackSet::all(SLACKS_PER_NODE * n));
         let warm = self.working_set.clone();
         let status = self.solver.solve(&self.config.qp, Some(&warm));
         if status != QpStatus::Optimal {

@@ -543,12 +543,15 @@ impl Mpc {
         let nu = NUM_JOINTS * self.config.horizon;
         let m = self.config.qp_rows();
         let k = slacks.len();
-        // The rows' structural sparsity covers every slack column (see `fill_qp`).
+        // The rows' structural sparsity covers every slack column (see `fill_qp`); a QP
+        // without slacks reads none of them.
         let qp = self.solver.problem_mut_same_pattern();
-        for (row, entry) in qp.a.iter_mut().zip(&self.row_slack).take(m) {
-            row[nu..nu + k].fill(0.0);
-            if let Some(c) = slacks.column(entry.slack as usize) {
-                row[nu + c] = entry.coefficient;
+        if !slacks.is_empty() {
+            for (row, entry) in qp.a.iter_mut().zip(&self.row_slack).take(m) {
+                row[nu..nu + k].fill(0.0);
+                if let Some(c) = slacks.column(entry.slack as usize) {
+                    row[nu + c] = entry.coefficient;
+                }
             }
         }
         let _ = self.solver.set_dims(nu + k, m);
@@ -735,8 +738,11 @@ impl Mpc {
         }
         qp.g[..nv].fill(0.0);
         if structural {
+            // Every row may hold its slack's coefficient in any slack column: a QP with only
+            // some slacks puts them in the first ones (`lay_out_slacks` writes the values).
             for a in qp.a.iter_mut().take(m) {
-                a[..nv].fill(0.0);
+                a[..nu].fill(0.0);
+                a[nu..nv].fill(1.0);
             }
         }
 
@@ -780,11 +786,7 @@ impl Mpc {
                         for j in 0..k {
                             a[j * NUM_JOINTS + i] = ts;
                         }
-                        a[nu..nv].fill(1.0);
-                        self.row_slack[row] = RowSlack {
-                            slack: (slack_joint - nu) as u8,
-                            coefficient: -side,
-                        };
+                        self.row_slack[row] = RowSlack::new(slack_joint - nu, -side);
                     }
                     set_one_sided(qp, row, side, cfg.speed_limit, node_theta_dot[i]);
                     row += 1;
@@ -798,11 +800,7 @@ impl Mpc {
                         for j in 0..k {
                             a[j * NUM_JOINTS + i] = coeff(k - j);
                         }
-                        a[nu..nv].fill(1.0);
-                        self.row_slack[row] = RowSlack {
-                            slack: (slack_joint - nu) as u8,
-                            coefficient: -side,
-                        };
+                        self.row_slack[row] = RowSlack::new(slack_joint - nu, -side);
                     }
                     let bound = if side > 0.0 {
                         cfg.joint_upper[i]
@@ -829,11 +827,7 @@ impl Mpc {
                     }
                 }
                 if structural {
-                    a[nu..nv].fill(1.0);
-                    row_slack[*row] = RowSlack {
-                        slack: (slack_cart - nu) as u8,
-                        coefficient: 1.0,
-                    };
+                    row_slack[*row] = RowSlack::new(slack_cart - nu, 1.0);
                 }
                 qp.lb_a[*row] = -margin;
                 qp.ub_a[*row] = f64::INFINITY;
@@ -866,11 +860,7 @@ impl Mpc {
                     a[i] = if structural { 1.0 } else { c * gradient[i] };
                 }
                 if structural {
-                    a[nu..nv].fill(1.0);
-                    self.row_slack[row] = RowSlack {
-                        slack: (slack_cart - nu) as u8,
-                        coefficient: 1.0,
-                    };
+                    self.row_slack[row] = RowSlack::new(slack_cart - nu, 1.0);
                 }
                 qp.lb_a[row] = -margin;
                 qp.ub_a[row] = f64::INFINITY;

@@ -132,6 +132,14 @@ impl RowSlack {
         slack: 0,
         coefficient: 0.0,
     };
+
+    /// Slack `slack` (an index of the module docs) with `coefficient` in its row.
+    pub fn new(slack: usize, coefficient: f64) -> Self {
+        RowSlack {
+            slack: slack as u8,
+            coefficient,
+        }
+    }
 }
 
 #[cfg(test)]

@@ -41,6 +41,7 @@
 
 pub mod config;
 pub mod merit;
+mod node_rows;
 mod slacks;
 
 pub use config::{ConfigError, Forecast, MpcConfig, MAX_HORIZON, MAX_INTERVAL_CHECKS};
@@ -51,6 +52,7 @@ use crate::kinematics::{ur_manipulability, Arm, JointFrames};
 use crate::qp::{ActiveConstraint, QpSolver, Status as QpStatus, WorkingSet};
 use crate::types::{Joints, NUM_JOINTS};
 use nalgebra::SMatrix;
+use node_rows::{NodeStateRows, RowKind};
 use slacks::{RowSlack, SlackSet};
 
 /// Most constraint rows per node.
@@ -197,6 +199,9 @@ pub struct Mpc {
     working_set: WorkingSet<QP_VARIABLES>,
     /// Each row's slack and its coefficient (set by the structural pass of `fill_qp`).
     row_slack: [RowSlack; QP_ROWS],
+    /// Each row through its node's predicted state, for the solver's scans (set by
+    /// `fill_qp`).
+    row_values: NodeStateRows,
     nodes: [Node; MAX_HORIZON],
     solver: MpcQpSolver,
     /// The last accepted QP solution in the full (soft) variables: input changes, then
@@ -231,6 +236,7 @@ impl Mpc {
             needed_slacks: SlackSet::NONE,
             working_set: WorkingSet::new(),
             row_slack: [RowSlack::NONE; QP_ROWS],
+            row_values: NodeStateRows::new(),
             nodes: [Node::ZERO; MAX_HORIZON],
             solver: QpSolver::new(),
             qp_step: [0.0; QP_VARIABLES],
@@ -502,7 +508,9 @@ impl Mpc {
             for c in 0..slacks.len() {
                 laid.push(ActiveConstraint::LowerBound((nu + c) as u16));
             }
-            let status = self.solver.solve(&settings, Some(&laid));
+            let status = self
+                .solver
+                .solve_with_rows(&settings, Some(&laid), &mut self.row_values);
             on_qp(&self.solver);
             let its = self.solver.iterations();
             iterations += its;
@@ -712,6 +720,7 @@ impl Mpc {
         // Sizes were validated against the capacity when the configuration was accepted.
         let _ = self.solver.set_dims(nv, m);
         let coeff = |steps: usize| ts * ts * (steps as f64 - 0.5);
+        self.row_values.set_model(n, ts);
         // The merit evaluated this plan's kinematics already, unless it changed since.
         let cache = self
             .kinematics_valid
@@ -787,6 +796,9 @@ impl Mpc {
                             a[j * NUM_JOINTS + i] = ts;
                         }
                         self.row_slack[row] = RowSlack::new(slack_joint - nu, -side);
+                        let (node, joint) = ((k - 1) as u8, i as u8);
+                        self.row_values
+                            .set_kind(row, RowKind::Speed { node, joint });
                     }
                     set_one_sided(qp, row, side, cfg.speed_limit, node_theta_dot[i]);
                     row += 1;
@@ -801,6 +813,9 @@ impl Mpc {
                             a[j * NUM_JOINTS + i] = coeff(k - j);
                         }
                         self.row_slack[row] = RowSlack::new(slack_joint - nu, -side);
+                        let (node, joint) = ((k - 1) as u8, i as u8);
+                        self.row_values
+                            .set_kind(row, RowKind::Angle { node, joint });
                     }
                     let bound = if side > 0.0 {
                         cfg.joint_upper[i]
@@ -813,6 +828,7 @@ impl Mpc {
             }
             // Cartesian rows: value + ∇valueᵀ δθ_k + s_cart ≥ bound.
             let row_slack = &mut self.row_slack;
+            let row_values = &mut self.row_values;
             let mut cartesian_row = |gradient: &Joints, margin: f64, row: &mut usize| {
                 let gradient = if structural {
                     &Joints::repeat(1.0)
@@ -828,7 +844,10 @@ impl Mpc {
                 }
                 if structural {
                     row_slack[*row] = RowSlack::new(slack_cart - nu, 1.0);
+                    let node = (k - 1) as u8;
+                    row_values.set_kind(*row, RowKind::Cartesian { node });
                 }
+                row_values.set_gradient(*row, gradient);
                 qp.lb_a[*row] = -margin;
                 qp.ub_a[*row] = f64::INFINITY;
                 *row += 1;
@@ -861,6 +880,7 @@ impl Mpc {
                 }
                 if structural {
                     self.row_slack[row] = RowSlack::new(slack_cart - nu, 1.0);
+                    self.row_values.set_kind(row, RowKind::Dense);
                 }
                 qp.lb_a[row] = -margin;
                 qp.ub_a[row] = f64::INFINITY;
@@ -944,7 +964,9 @@ impl Mpc {
         self.build_qp(state, &forecast[..n]);
         self.lay_out_slacks(SlackSet::all(SLACKS_PER_NODE * n));
         let warm = self.working_set.clone();
-        let status = self.solver.solve(&self.config.qp, Some(&warm));
+        let status =
+            self.solver
+                .solve_with_rows(&self.config.qp, Some(&warm), &mut self.row_values);
         if status != QpStatus::Optimal {
             return None;
         }

@@ -91,12 +91,14 @@
 
 mod factor;
 mod problem;
+mod row_values;
 mod settings;
 mod solution;
 mod solver;
 mod working_set;
 
 pub use problem::{DimensionError, QpProblem};
+pub use row_values::{DenseRows, RowValues};
 pub use settings::Settings;
 pub use solution::{KktResiduals, Status};
 pub use solver::QpSolver;

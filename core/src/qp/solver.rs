@@ -2,6 +2,7 @@
 
 use super::factor::Factor;
 use super::problem::{axpy, dot, DimensionError, QpProblem};
+use super::row_values::{DenseRows, RowValues};
 use super::settings::Settings;
 use super::solution::{KktResiduals, Status};
 use super::working_set::{ActiveConstraint, WorkingSet};
@@ -105,6 +106,26 @@ impl RowSupport {
         };
         if c < d {
             sum += dot(&row[c..d], &v[c..d]);
+        }
+        sum
+    }
+
+    /// Σ `row[j]·v[j]` over the support's columns from `start` on.
+    #[inline(always)]
+    fn dot_from(&self, start: usize, row: &[f64], v: &[f64]) -> f64 {
+        let [first, second] = self.ranges();
+        let stride = self.stride as usize;
+        let mut sum = 0.0;
+        if first.end > start {
+            // The first part's lattice points at or after `start`.
+            let skip = start.saturating_sub(first.start).div_ceil(stride);
+            for j in (first.start + skip * stride..first.end).step_by(stride) {
+                sum += row[j] * v[j];
+            }
+        }
+        let second = second.start.max(start)..second.end;
+        if !second.is_empty() {
+            sum += dot(&row[second.clone()], &v[second]);
         }
         sum
     }
@@ -364,20 +385,36 @@ impl<const N: usize, const M: usize> QpSolver<N, M> {
     /// previous solve's); entries that do not fit this problem (out of range, absent bound,
     /// linearly dependent) are skipped, so any set is safe to pass.
     pub fn solve(&mut self, settings: &Settings, warm: Option<&WorkingSet<N>>) -> Status {
+        self.solve_with_rows(settings, warm, &mut DenseRows)
+    }
+
+    /// [`QpSolver::solve`], with the rows' values over their leading columns taken from
+    /// `rows` (see [`RowValues`]) wherever it has them.
+    pub fn solve_with_rows<R: RowValues>(
+        &mut self,
+        settings: &Settings,
+        warm: Option<&WorkingSet<N>>,
+        rows: &mut R,
+    ) -> Status {
         self.iterations = 0;
-        self.status = self.run(settings, warm);
+        self.status = self.run(settings, warm, rows);
         self.extract();
         self.status
     }
 
-    fn run(&mut self, settings: &Settings, warm: Option<&WorkingSet<N>>) -> Status {
+    fn run<R: RowValues>(
+        &mut self,
+        settings: &Settings,
+        warm: Option<&WorkingSet<N>>,
+        rows: &mut R,
+    ) -> Status {
         let n = self.problem.n();
         let m = self.problem.m();
         self.factor.q = 0;
         self.x[..n].fill(0.0);
         self.travelled = 0.0;
         self.row_clear_until[..m].fill(f64::NEG_INFINITY);
-        if let Err(status) = self.validate(settings) {
+        if let Err(status) = self.validate(settings, rows) {
             self.factor.n = n;
             return status;
         }
@@ -405,7 +442,7 @@ impl<const N: usize, const M: usize> QpSolver<N, M> {
             // solution: installing the warm set would only cost removals.
             self.solve_working_set();
             if self.x[..n].iter().all(|v| v.is_finite())
-                && self.most_violated(settings, true).is_none()
+                && self.most_violated(settings, true, rows).is_none()
             {
                 return Status::Optimal;
             }
@@ -446,7 +483,7 @@ impl<const N: usize, const M: usize> QpSolver<N, M> {
 
         let dep2 = settings.dependency_tolerance * settings.dependency_tolerance;
         loop {
-            let Some((p, violation)) = self.most_violated(settings, false) else {
+            let Some((p, violation)) = self.most_violated(settings, false, rows) else {
                 // Recompute x and u from the final working set: removes the drift of the
                 // step updates.
                 if self.stepped {
@@ -529,19 +566,20 @@ impl<const N: usize, const M: usize> QpSolver<N, M> {
 
     /// Checks sizes and data; computes the row norms and supports. Done once per problem
     /// (and settings): a certified bound and the solve that follows share it.
-    fn validate(&mut self, settings: &Settings) -> Result<(), Status> {
+    fn validate<R: RowValues>(&mut self, settings: &Settings, rows: &R) -> Result<(), Status> {
         if self.validated_with == Some(*settings) {
             return Ok(());
         }
-        self.check(settings)?;
+        self.check(settings, rows)?;
         self.validated_with = Some(*settings);
         Ok(())
     }
 
     /// The checks and row data of [`QpSolver::validate`].
-    fn check(&mut self, settings: &Settings) -> Result<(), Status> {
+    fn check<R: RowValues>(&mut self, settings: &Settings, rows: &R) -> Result<(), Status> {
         let n = self.problem.n();
         let m = self.problem.m();
+        let covered = rows.covered().min(n);
         let p = &self.problem;
         for j in 0..n {
             let (lo, hi) = (p.lb[j], p.ub[j]);
@@ -570,7 +608,10 @@ impl<const N: usize, const M: usize> QpSolver<N, M> {
                 scanned
             };
             self.row_support[i] = support;
-            let norm = crate::math::sqrt(support.dot(row, row));
+            let norm = crate::math::sqrt(match rows.norm_squared(i) {
+                Some(head) if covered > 0 => head + support.dot_from(covered, row, row),
+                _ => support.dot(row, row),
+            });
             if lo.is_nan() || hi.is_nan() || !norm.is_finite() {
                 return Err(Status::NumericalFailure);
             }
@@ -764,8 +805,15 @@ impl<const N: usize, const M: usize> QpSolver<N, M> {
 
     /// The inactive constraint with the largest scaled violation beyond the tolerance,
     /// with that violation; with `any`, the first one found.
-    fn most_violated(&mut self, settings: &Settings, any: bool) -> Option<(ActiveConstraint, f64)> {
+    fn most_violated<R: RowValues>(
+        &mut self,
+        settings: &Settings,
+        any: bool,
+        rows: &mut R,
+    ) -> Option<(ActiveConstraint, f64)> {
         let n = self.problem.n();
+        let covered = rows.covered().min(n);
+        let mut prepared = false;
         let p = &self.problem;
         let tol = settings.primal_tolerance;
         let mut best: Option<(ActiveConstraint, f64)> = None;
@@ -808,7 +856,28 @@ impl<const N: usize, const M: usize> QpSolver<N, M> {
             }
             let (lo, hi) = (p.lb_a[i], p.ub_a[i]);
             let norm = self.row_norm[i];
-            let v = self.row_support[i].dot(&p.a[i], &self.x[..n]);
+            let support = &self.row_support[i];
+            let v = if covered == 0 {
+                support.dot(&p.a[i], &self.x[..n])
+            } else {
+                if !prepared {
+                    rows.prepare(&self.x[..n]);
+                    prepared = true;
+                }
+                match rows.value(i) {
+                    Some(head) => head + support.dot_from(covered, &p.a[i], &self.x[..n]),
+                    None => support.dot(&p.a[i], &self.x[..n]),
+                }
+            };
+            debug_assert!(
+                {
+                    let x = &self.x[..n];
+                    let dense = support.dot(&p.a[i], x);
+                    let size = self.row_norm[i] * crate::math::sqrt(dot(x, x));
+                    libm::fabs(v - dense) <= 1e-9 * (1.0 + size)
+                },
+                "row {i}: its value through `RowValues` differs from the dense row's"
+            );
             self.row_clear_until[i] = self.travelled + (v - lo).min(hi - v) / norm;
             let found = if v < lo {
                 consider(
@@ -884,7 +953,7 @@ impl<const N: usize, const M: usize> QpSolver<N, M> {
             return None;
         }
         // Row norms and supports of the problem now in storage.
-        self.validate(settings).ok()?;
+        self.validate(settings, &DenseRows).ok()?;
         let p = &self.problem;
         let tol = settings.primal_tolerance;
         let mut gap = 0.0;

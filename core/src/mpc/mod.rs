@@ -738,12 +738,16 @@ impl Mpc {
         }
 
         let qp = self.solver.problem_mut_same_pattern();
-        // Every entry of H's input block is written below; the slack block is diagonal.
-        for r in nu..nv {
-            qp.h[r][..nv].fill(0.0);
-        }
-        for r in 0..nu {
-            qp.h[r][nu..nv].fill(0.0);
+        // Every entry of H's input block is written below, and the diagonal of its slack
+        // block; nothing writes the rest of the slack rows and columns, so they stay zero
+        // from the structural pass on.
+        if structural {
+            for r in nu..nv {
+                qp.h[r][..nv].fill(0.0);
+            }
+            for r in 0..nu {
+                qp.h[r][nu..nv].fill(0.0);
+            }
         }
         qp.g[..nv].fill(0.0);
         if structural {

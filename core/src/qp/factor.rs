@@ -19,7 +19,7 @@
 //! corrected once (the corrected semi-normal equations) when the candidate lies nearly in
 //! the active span, so the decisions that hinge on a small w do not rely on R alone.
 
-use super::problem::{axpy, dot, sub_eight_scaled, sub_four_scaled};
+use super::problem::{axpy, dot, sub_eight_scaled, sub_eight_scaled_from, sub_four_scaled};
 use core::ops::Range;
 
 /// [`Factor::split`] corrects its split when ‖w‖² is below this share of ‖ñ‖².
@@ -46,6 +46,9 @@ pub(crate) struct Factor<const N: usize> {
     slot: [u16; N],
     /// Upper triangular q×q (row-major), RᵀR = ÑᵀÑ.
     r: [[f64; N]; N],
+    /// Scratch of `factorize`: the block of U columns in the making (kept here so that a
+    /// factorization does not clear it first).
+    panel: [[f64; N]; BLOCK],
     /// Number of active constraints.
     pub q: usize,
     /// Number of variables.
@@ -151,6 +154,30 @@ fn back_substitute<const N: usize>(
 
 /// True if `s`, what is left of the diagonal entry `hjj` of H for its Cholesky pivot, is
 /// finite and positive beyond rounding.
+/// One step of [`Factor::factorize`]: from row j of the Schur complement (`u_row`, the
+/// strict lower triangle's row j of `u`, and its diagonal), U_jj (returned, with 1/U_jj
+/// into `inv_diag`) and column j of U above the diagonal into `col[..j]`. Fails on a pivot
+/// that is not positive.
+fn pivot_column<const N: usize>(
+    u_row: &[f64; N],
+    j: usize,
+    hjj: f64,
+    inv_diag: &mut f64,
+    col: &mut [f64; N],
+) -> Result<f64, ()> {
+    let s = u_row[j];
+    if !positive_pivot(s, hjj) {
+        return Err(());
+    }
+    let ujj = crate::math::sqrt(s);
+    let inv = 1.0 / ujj;
+    *inv_diag = inv;
+    for (c, v) in col[..j].iter_mut().zip(&u_row[..j]) {
+        *c = v * inv;
+    }
+    Ok(ujj)
+}
+
 #[inline]
 fn positive_pivot(s: f64, hjj: f64) -> bool {
     s.is_finite() && s > 0.0 && s > 1e-14 * libm::fabs(hjj)
@@ -174,6 +201,7 @@ impl<const N: usize> Factor<N> {
             span: [(0, 0); N],
             slot: [0; N],
             r: [[0.0; N]; N],
+            panel: [[0.0; N]; BLOCK],
             q: 0,
             n: 0,
             dense: 0,
@@ -210,13 +238,17 @@ impl<const N: usize> Factor<N> {
         // triangle of `u` holds the part of H still to factorize (the Schur complement),
         // the upper triangle receives U. Step j: U_kj = S_jk / U_jj for k ≤ j, then
         // S_ik −= U_ij U_kj for k ≤ i < j; every update is a contiguous row operation.
-        for (i, (u_row, h_row)) in self.u.iter_mut().zip(h).take(dense).enumerate() {
-            u_row[..=i].copy_from_slice(&h_row[..=i]);
+        // The rows under the first block read H in their first update instead (one pass
+        // over the triangle less).
+        let first_block = dense - BLOCK.min(dense);
+        for i in first_block..dense {
+            self.u[i][..=i].copy_from_slice(&h[i][..=i]);
         }
         // Columns are taken BLOCK at a time (from `top − 1` down): each column's own row
         // is first updated by the block's earlier columns, then the rows under the block
         // get the block's whole update in one pass each.
-        let mut cols = [[0.0; N]; BLOCK];
+        // Every entry of the panel a step reads is written earlier in the same step.
+        let cols = &mut self.panel;
         let mut diag = [0.0; BLOCK];
         let mut top = dense;
         while top > 0 {
@@ -230,14 +262,19 @@ impl<const N: usize> Factor<N> {
                         axpy(-c, &done[..=j], &mut self.u[j][..=j]);
                     }
                 }
-                diag[t] = self.pivot_column(j, h[j][j], &mut cols[t])?;
+                diag[t] =
+                    pivot_column(&self.u[j], j, h[j][j], &mut self.inv_diag[j], &mut cols[t])?;
             }
             for t in b..BLOCK {
                 cols[t][..first].fill(0.0);
             }
             for r in 0..first {
                 let coeffs = cols.each_ref().map(|c| c[r]);
-                sub_eight_scaled(&mut self.u[r][..=r], coeffs, &cols);
+                if top == dense {
+                    sub_eight_scaled_from(&h[r][..=r], &mut self.u[r][..=r], coeffs, cols);
+                } else {
+                    sub_eight_scaled(&mut self.u[r][..=r], coeffs, cols);
+                }
             }
             for t in 0..b {
                 let j = top - 1 - t;
@@ -251,23 +288,6 @@ impl<const N: usize> Factor<N> {
             top = first;
         }
         Ok(())
-    }
-
-    /// One step of [`Factor::factorize`]: from row j of the Schur complement (the
-    /// strict lower triangle of `u`), U_jj (returned, with 1/U_jj stored) and column j of U
-    /// above the diagonal into `col[..j]`. Fails on a pivot that is not positive.
-    fn pivot_column(&mut self, j: usize, hjj: f64, col: &mut [f64; N]) -> Result<f64, ()> {
-        let s = self.u[j][j];
-        if !positive_pivot(s, hjj) {
-            return Err(());
-        }
-        let ujj = crate::math::sqrt(s);
-        let inv = 1.0 / ujj;
-        self.inv_diag[j] = inv;
-        for (c, v) in col[..j].iter_mut().zip(&self.u[j][..j]) {
-            *c = v * inv;
-        }
-        Ok(ujj)
     }
 
     /// w ← U⁻ᵀ w in place (length n; forward substitution with Uᵀ by rows of U,

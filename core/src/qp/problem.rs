@@ -177,6 +177,25 @@ pub(crate) fn sub_eight_scaled<const N: usize>(y: &mut [f64], a: [f64; 8], x: &[
     }
 }
 
+/// `y = src − Σ_t a[t]·x[t]` over the length of `y` (`src` and each `x[t]` at least as
+/// long): [`sub_eight_scaled`] on a copy of `src`, to the bit, without the copy's pass.
+#[inline]
+pub(crate) fn sub_eight_scaled_from<const N: usize>(
+    src: &[f64],
+    y: &mut [f64],
+    a: [f64; 8],
+    x: &[[f64; N]; 8],
+) {
+    let len = y.len();
+    let src = &src[..len];
+    let [x0, x1, x2, x3, x4, x5, x6, x7] = x.each_ref().map(|r| &r[..len]);
+    for k in 0..len {
+        let low = (a[0] * x0[k] + a[1] * x1[k]) + (a[2] * x2[k] + a[3] * x3[k]);
+        let high = (a[4] * x4[k] + a[5] * x5[k]) + (a[6] * x6[k] + a[7] * x7[k]);
+        y[k] = src[k] - (low + high);
+    }
+}
+
 /// `y −= Σ_t a[t]·x[t]` over the length of `y` (each `x[t]` at least as long; summed
 /// pairwise): four axpys in one pass over `y`.
 #[inline]

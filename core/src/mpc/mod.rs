@@ -197,10 +197,8 @@ pub struct Mpc {
     /// The working set of the last QP, in the default layout (slack s is variable
     /// 6N + s): the warm start of the next.
     working_set: WorkingSet<QP_VARIABLES>,
-    /// Each row's slack and its coefficient (set by the structural pass of `fill_qp`).
-    row_slack: [RowSlack; QP_ROWS],
-    /// Each row through its node's predicted state, for the solver's scans (set by
-    /// `fill_qp`).
+    /// Each row through its node's predicted state and its slack, for the solver's scans
+    /// (set by `fill_qp` and `lay_out_slacks`).
     row_values: NodeStateRows,
     nodes: [Node; MAX_HORIZON],
     solver: MpcQpSolver,
@@ -235,7 +233,6 @@ impl Mpc {
             has_plan: false,
             needed_slacks: SlackSet::NONE,
             working_set: WorkingSet::new(),
-            row_slack: [RowSlack::NONE; QP_ROWS],
             row_values: NodeStateRows::new(),
             nodes: [Node::ZERO; MAX_HORIZON],
             solver: QpSolver::new(),
@@ -555,7 +552,7 @@ impl Mpc {
         // without slacks reads none of them.
         let qp = self.solver.problem_mut_same_pattern();
         if !slacks.is_empty() {
-            for (row, entry) in qp.a.iter_mut().zip(&self.row_slack).take(m) {
+            for (row, entry) in qp.a.iter_mut().zip(&self.row_values.slacks).take(m) {
                 row[nu..nu + k].fill(0.0);
                 if let Some(c) = slacks.column(entry.slack as usize) {
                     row[nu + c] = entry.coefficient;
@@ -563,6 +560,7 @@ impl Mpc {
             }
         }
         let _ = self.solver.set_dims(nu + k, m);
+        self.row_values.lay_out_slacks(slacks, nu);
     }
 
     /// After an infeasible attempt, the slacks outside `slacks` of the rows that proved it:
@@ -575,7 +573,9 @@ impl Mpc {
         let mut rows = SlackSet::NONE;
         for c in self.solver.working_set().as_slice() {
             if let ActiveConstraint::LowerRow(r) | ActiveConstraint::UpperRow(r) = *c {
-                rows = rows.union(SlackSet::one(self.row_slack[r as usize].slack as usize));
+                rows = rows.union(SlackSet::one(
+                    self.row_values.slacks[r as usize].slack as usize,
+                ));
             }
         }
         let mut worst = (0.0, None);
@@ -592,7 +592,7 @@ impl Mpc {
             }
         }
         if let (_, Some(r)) = worst {
-            rows = rows.union(SlackSet::one(self.row_slack[r].slack as usize));
+            rows = rows.union(SlackSet::one(self.row_values.slacks[r].slack as usize));
         }
         rows.without(slacks)
     }
@@ -608,7 +608,7 @@ impl Mpc {
             .solver
             .lambda_rows()
             .iter()
-            .zip(&self.row_slack)
+            .zip(&self.row_values.slacks)
             .take(m)
         {
             if l != 0.0 {
@@ -799,7 +799,7 @@ impl Mpc {
                         for j in 0..k {
                             a[j * NUM_JOINTS + i] = ts;
                         }
-                        self.row_slack[row] = RowSlack::new(slack_joint - nu, -side);
+                        self.row_values.slacks[row] = RowSlack::new(slack_joint - nu, -side);
                         let (node, joint) = ((k - 1) as u8, i as u8);
                         self.row_values
                             .set_kind(row, RowKind::Speed { node, joint });
@@ -816,7 +816,7 @@ impl Mpc {
                         for j in 0..k {
                             a[j * NUM_JOINTS + i] = coeff(k - j);
                         }
-                        self.row_slack[row] = RowSlack::new(slack_joint - nu, -side);
+                        self.row_values.slacks[row] = RowSlack::new(slack_joint - nu, -side);
                         let (node, joint) = ((k - 1) as u8, i as u8);
                         self.row_values
                             .set_kind(row, RowKind::Angle { node, joint });
@@ -831,7 +831,6 @@ impl Mpc {
                 }
             }
             // Cartesian rows: value + ∇valueᵀ δθ_k + s_cart ≥ bound.
-            let row_slack = &mut self.row_slack;
             let row_values = &mut self.row_values;
             let mut cartesian_row = |gradient: &Joints, margin: f64, row: &mut usize| {
                 let gradient = if structural {
@@ -847,7 +846,7 @@ impl Mpc {
                     }
                 }
                 if structural {
-                    row_slack[*row] = RowSlack::new(slack_cart - nu, 1.0);
+                    row_values.slacks[*row] = RowSlack::new(slack_cart - nu, 1.0);
                     let node = (k - 1) as u8;
                     row_values.set_kind(*row, RowKind::Cartesian { node });
                 }
@@ -883,7 +882,7 @@ impl Mpc {
                     a[i] = if structural { 1.0 } else { c * gradient[i] };
                 }
                 if structural {
-                    self.row_slack[row] = RowSlack::new(slack_cart - nu, 1.0);
+                    self.row_values.slacks[row] = RowSlack::new(slack_cart - nu, 1.0);
                     self.row_values.set_kind(row, RowKind::Dense);
                 }
                 qp.lb_a[row] = -margin;

@@ -1,10 +1,12 @@
 //! The QP rows' values through the nodes' predicted states: every row of node k reaches
 //! the inputs Δu_j (j < k) only through node k's joint angles or speeds, which the double
-//! integrator accumulates in one pass over the nodes. The solver's scan for the most
-//! violated row then costs a few products per row instead of one per input it reaches.
+//! integrator accumulates in one pass over the nodes, and one slack. The solver's scan for
+//! the most violated row then costs a few products per row instead of one per input it
+//! reaches, and never reads the dense rows.
 
 use super::config::MAX_HORIZON;
-use super::QP_ROWS;
+use super::slacks::{RowSlack, SlackSet};
+use super::{QP_ROWS, SLACKS_PER_NODE};
 use crate::qp::RowValues;
 use crate::types::{Joints, NUM_JOINTS};
 
@@ -25,12 +27,24 @@ pub(super) enum RowKind {
     Cartesian { node: u8 },
 }
 
-/// The row kinds of a QP built by the MPC, the Cartesian rows' gradients, and the node
-/// states of the iterate the solver asks about.
+/// Column of a slack the QP does not carry.
+const ABSENT: u16 = u16::MAX;
+
+/// The row kinds of a QP built by the MPC, the Cartesian rows' gradients, the rows'
+/// slacks and where the QP carries them, and the node states of the iterate the solver
+/// asks about.
 #[derive(Clone)]
 pub(super) struct NodeStateRows {
     kinds: [RowKind; QP_ROWS],
     gradients: [Joints; QP_ROWS],
+    /// Each row's slack and its coefficient (set by the structural pass of `fill_qp`).
+    pub slacks: [RowSlack; QP_ROWS],
+    /// The QP variable of each slack in the current layout, or [`ABSENT`].
+    slack_column: [u16; SLACKS_PER_NODE * MAX_HORIZON],
+    /// The variables the values cover: the inputs and the slacks of the layout.
+    covered: usize,
+    /// Each slack's value at the prepared iterate (0 when absent).
+    slack_value: [f64; SLACKS_PER_NODE * MAX_HORIZON],
     horizon: usize,
     ts: f64,
     speed: [Joints; MAX_HORIZON],
@@ -46,6 +60,10 @@ impl NodeStateRows {
         NodeStateRows {
             kinds: [RowKind::Dense; QP_ROWS],
             gradients: [Joints::new(0.0, 0.0, 0.0, 0.0, 0.0, 0.0); QP_ROWS],
+            slacks: [RowSlack::NONE; QP_ROWS],
+            slack_column: [ABSENT; SLACKS_PER_NODE * MAX_HORIZON],
+            covered: 0,
+            slack_value: [0.0; SLACKS_PER_NODE * MAX_HORIZON],
             horizon: 0,
             ts: 0.0,
             speed: [Joints::new(0.0, 0.0, 0.0, 0.0, 0.0, 0.0); MAX_HORIZON],
@@ -69,6 +87,29 @@ impl NodeStateRows {
         }
     }
 
+    /// The QP carries `slacks` after its `inputs` variables, in the order of
+    /// [`SlackSet::column`].
+    pub fn lay_out_slacks(&mut self, slacks: SlackSet, inputs: usize) {
+        for (s, column) in self.slack_column.iter_mut().enumerate() {
+            *column = slacks.column(s).map_or(ABSENT, |c| (inputs + c) as u16);
+        }
+        self.covered = inputs + slacks.len();
+    }
+
+    /// The slack term of `row` at the prepared iterate, and its coefficient squared (both
+    /// zero when the QP does not carry the slack).
+    #[inline]
+    fn slack_term(&self, row: usize) -> (f64, f64) {
+        let entry = self.slacks[row];
+        let s = entry.slack as usize;
+        if self.slack_column[s] == ABSENT {
+            (0.0, 0.0)
+        } else {
+            let c = entry.coefficient;
+            (c * self.slack_value[s], c * c)
+        }
+    }
+
     /// Row `row` is of kind `kind`.
     pub fn set_kind(&mut self, row: usize, kind: RowKind) {
         self.kinds[row] = kind;
@@ -82,7 +123,7 @@ impl NodeStateRows {
 
 impl RowValues for NodeStateRows {
     fn covered(&self) -> usize {
-        NUM_JOINTS * self.horizon
+        self.covered
     }
 
     fn prepare(&mut self, x: &[f64]) {
@@ -96,30 +137,37 @@ impl RowValues for NodeStateRows {
             self.angle[k] = angle;
             self.speed[k] = speed;
         }
+        for (value, &column) in self.slack_value.iter_mut().zip(&self.slack_column) {
+            *value = if column == ABSENT {
+                0.0
+            } else {
+                x[column as usize]
+            };
+        }
     }
 
     #[inline]
     fn value(&self, row: usize) -> Option<f64> {
-        match self.kinds[row] {
-            RowKind::Dense => None,
-            RowKind::Speed { node, joint } => Some(self.speed[node as usize][joint as usize]),
-            RowKind::Angle { node, joint } => Some(self.angle[node as usize][joint as usize]),
-            RowKind::Cartesian { node } => {
-                Some(self.gradients[row].dot(&self.angle[node as usize]))
-            }
-        }
+        let inputs = match self.kinds[row] {
+            RowKind::Dense => return None,
+            RowKind::Speed { node, joint } => self.speed[node as usize][joint as usize],
+            RowKind::Angle { node, joint } => self.angle[node as usize][joint as usize],
+            RowKind::Cartesian { node } => self.gradients[row].dot(&self.angle[node as usize]),
+        };
+        Some(inputs + self.slack_term(row).0)
     }
 
     #[inline]
     fn norm_squared(&self, row: usize) -> Option<f64> {
-        match self.kinds[row] {
-            RowKind::Dense => None,
-            RowKind::Speed { node, .. } => Some(self.speed_norm_sq[node as usize]),
-            RowKind::Angle { node, .. } => Some(self.angle_norm_sq[node as usize]),
+        let inputs = match self.kinds[row] {
+            RowKind::Dense => return None,
+            RowKind::Speed { node, .. } => self.speed_norm_sq[node as usize],
+            RowKind::Angle { node, .. } => self.angle_norm_sq[node as usize],
             RowKind::Cartesian { node } => {
-                Some(self.gradients[row].norm_squared() * self.angle_norm_sq[node as usize])
+                self.gradients[row].norm_squared() * self.angle_norm_sq[node as usize]
             }
-        }
+        };
+        Some(inputs + self.slack_term(row).1)
     }
 }
 
@@ -144,12 +192,21 @@ mod tests {
             orientation: nalgebra::Vector4::new(0.0, 1.0, 0.0, 0.0),
         };
         mpc.build_qp(&state, &[pose; 10]);
+        // Three slacks (node 1's Cartesian, node 3's joint, node 7's Cartesian) in the QP.
+        let slacks = SlackSet::one(1)
+            .union(SlackSet::one(4))
+            .union(SlackSet::one(13));
+        mpc.lay_out_slacks(slacks);
         let qp = mpc.solver.problem();
         let covered = mpc.row_values.covered();
-        assert_eq!(covered, 60);
-        // Inputs of either sign and several sizes, the slack columns ignored.
-        let x: [f64; 60] = core::array::from_fn(|j| libm::sin(1.7 * j as f64 + 0.3) * 3.0);
+        assert_eq!((covered, qp.n()), (63, 63));
+        // Inputs of either sign and several sizes, then the three slacks.
+        let x: [f64; 63] = core::array::from_fn(|j| match j {
+            0..60 => libm::sin(1.7 * j as f64 + 0.3) * 3.0,
+            _ => 0.01 * (j - 59) as f64,
+        });
         mpc.row_values.prepare(&x);
+        let mut with_slack = 0;
         let mut through_states = 0;
         for i in 0..qp.m() {
             let row = &qp.a[i][..covered];
@@ -167,6 +224,9 @@ mod tests {
                         "row {i}: {s} vs {norm_sq}"
                     );
                     through_states += 1;
+                    if row[60..].iter().any(|a| *a != 0.0) {
+                        with_slack += 1;
+                    }
                 }
                 (None, None) => {}
                 other => panic!("row {i}: value and norm disagree on the row's kind: {other:?}"),
@@ -176,5 +236,8 @@ mod tests {
         let node_rows = mpc.config.rows_per_node() * mpc.config.horizon;
         assert_eq!(through_states, node_rows);
         assert!(node_rows < qp.m());
+        // The rows of the three slacks' groups: node 3's joint rows (12 speed rows at
+        // least) and the Cartesian rows of nodes 1 and 7 (7 each).
+        assert!(with_slack >= 12 + 2 * 7, "{with_slack} rows with a slack");
     }
 }

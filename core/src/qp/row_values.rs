@@ -5,7 +5,8 @@
 /// Values of the rows' products with the solver's iterate over their leading columns
 /// `0..covered()`; the solver adds the products over the remaining columns from the dense
 /// rows. The values must equal those of the dense rows in [`QpProblem`](super::QpProblem)
-/// up to rounding: the solver scans rows by them for the most violated constraint.
+/// up to rounding: the solver scans rows by them for the most violated constraint. A
+/// `covered()` beyond the problem's variables makes the solver take every row densely.
 pub trait RowValues {
     /// The leading columns the values cover.
     fn covered(&self) -> usize;

@@ -110,9 +110,13 @@ impl RowSupport {
         sum
     }
 
-    /// Σ `row[j]·v[j]` over the support's columns from `start` on.
+    /// Σ `row[j]·v[j]` over the support's columns from `start` on (none when that is the
+    /// problem's `n`).
     #[inline(always)]
-    fn dot_from(&self, start: usize, row: &[f64], v: &[f64]) -> f64 {
+    fn dot_from(&self, start: usize, n: usize, row: &[f64], v: &[f64]) -> f64 {
+        if start >= n {
+            return 0.0;
+        }
         let [first, second] = self.ranges();
         let stride = self.stride as usize;
         let mut sum = 0.0;
@@ -155,6 +159,14 @@ impl RowSupport {
             stride: self.stride,
             second: (c(self.second.0), c(self.second.1)),
         }
+    }
+}
+
+/// The leading columns `rows` covers in a problem of `n` variables: none if it claims more.
+fn rows_covered<R: RowValues>(rows: &R, n: usize) -> usize {
+    match rows.covered() {
+        c if c <= n => c,
+        _ => 0,
     }
 }
 
@@ -579,7 +591,7 @@ impl<const N: usize, const M: usize> QpSolver<N, M> {
     fn check<R: RowValues>(&mut self, settings: &Settings, rows: &R) -> Result<(), Status> {
         let n = self.problem.n();
         let m = self.problem.m();
-        let covered = rows.covered().min(n);
+        let covered = rows_covered(rows, n);
         let p = &self.problem;
         for j in 0..n {
             let (lo, hi) = (p.lb[j], p.ub[j]);
@@ -609,7 +621,7 @@ impl<const N: usize, const M: usize> QpSolver<N, M> {
             };
             self.row_support[i] = support;
             let norm = crate::math::sqrt(match rows.norm_squared(i) {
-                Some(head) if covered > 0 => head + support.dot_from(covered, row, row),
+                Some(head) if covered > 0 => head + support.dot_from(covered, n, row, row),
                 _ => support.dot(row, row),
             });
             if lo.is_nan() || hi.is_nan() || !norm.is_finite() {
@@ -812,7 +824,7 @@ impl<const N: usize, const M: usize> QpSolver<N, M> {
         rows: &mut R,
     ) -> Option<(ActiveConstraint, f64)> {
         let n = self.problem.n();
-        let covered = rows.covered().min(n);
+        let covered = rows_covered(rows, n);
         let mut prepared = false;
         let p = &self.problem;
         let tol = settings.primal_tolerance;
@@ -865,7 +877,7 @@ impl<const N: usize, const M: usize> QpSolver<N, M> {
                     prepared = true;
                 }
                 match rows.value(i) {
-                    Some(head) => head + support.dot_from(covered, &p.a[i], &self.x[..n]),
+                    Some(head) => head + support.dot_from(covered, n, &p.a[i], &self.x[..n]),
                     None => support.dot(&p.a[i], &self.x[..n]),
                 }
             };

@@ -45,8 +45,10 @@ pub(super) struct NodeStateRows {
     covered: usize,
     /// Each slack's value at the prepared iterate (0 when absent).
     slack_value: [f64; SLACKS_PER_NODE * MAX_HORIZON],
+    /// Nodes of the QPs (N) and their sample time Ts (s).
     horizon: usize,
     ts: f64,
+    /// Node k + 1's speed change (rad/s) and angle change (rad) at the prepared iterate.
     speed: [Joints; MAX_HORIZON],
     angle: [Joints; MAX_HORIZON],
     /// Σ over the inputs of node k's speed coefficients squared (Ts² per input node).

@@ -131,11 +131,6 @@ fn captured_qps(seconds: f64, every: usize) -> Vec<(QpRecord, Vec<f64>)> {
         count += 1;
         if count % every == 0 && solver.status() == teleop_core::qp::Status::Optimal {
             let n = solver.problem().n();
-            eprintln!(
-                "DBG n {n} status {:?} its {}",
-                solver.status(),
-                solver.iterations()
-            );
             out.push((
                 record_of(solver, format!("qp{count}")),
                 solver.x()[..n].to_vec(),
@@ -362,11 +357,6 @@ fn hard_first_falls_back_to_the_soft_qp_when_the_constraints_cannot_be_met() {
         };
         let a = hard_first.step_observed(&state, &forecast[..10], &mut |solver| {
             let n = solver.problem().n();
-            eprintln!(
-                "DBG n {n} status {:?} its {}",
-                solver.status(),
-                solver.iterations()
-            );
             if n > 60 && n < 80 {
                 partial += 1;
             }

@@ -41,8 +41,8 @@ pub(super) struct NodeStateRows {
     pub slacks: [RowSlack; QP_ROWS],
     /// The QP variable of each slack in the current layout, or [`ABSENT`].
     slack_column: [u16; SLACKS_PER_NODE * MAX_HORIZON],
-    /// The variables the values cover: the inputs and the slacks of the layout.
-    covered: usize,
+    /// The QP's variables: the inputs and the slacks of the layout.
+    variables: usize,
     /// Each slack's value at the prepared iterate (0 when absent).
     slack_value: [f64; SLACKS_PER_NODE * MAX_HORIZON],
     /// Nodes of the QPs (N) and their sample time Ts (s).
@@ -64,7 +64,7 @@ impl NodeStateRows {
             gradients: [Joints::new(0.0, 0.0, 0.0, 0.0, 0.0, 0.0); QP_ROWS],
             slacks: [RowSlack::NONE; QP_ROWS],
             slack_column: [ABSENT; SLACKS_PER_NODE * MAX_HORIZON],
-            covered: 0,
+            variables: 0,
             slack_value: [0.0; SLACKS_PER_NODE * MAX_HORIZON],
             horizon: 0,
             ts: 0.0,
@@ -95,7 +95,7 @@ impl NodeStateRows {
         for (s, column) in self.slack_column.iter_mut().enumerate() {
             *column = slacks.column(s).map_or(ABSENT, |c| (inputs + c) as u16);
         }
-        self.covered = inputs + slacks.len();
+        self.variables = inputs + slacks.len();
     }
 
     /// The slack term of `row` at the prepared iterate, and its coefficient squared (both
@@ -124,8 +124,8 @@ impl NodeStateRows {
 }
 
 impl RowValues for NodeStateRows {
-    fn covered(&self) -> usize {
-        self.covered
+    fn variables(&self) -> usize {
+        self.variables
     }
 
     fn prepare(&mut self, x: &[f64]) {
@@ -200,8 +200,8 @@ mod tests {
             .union(SlackSet::one(13));
         mpc.lay_out_slacks(slacks);
         let qp = mpc.solver.problem();
-        let covered = mpc.row_values.covered();
-        assert_eq!((covered, qp.n()), (63, 63));
+        let n = mpc.row_values.variables();
+        assert_eq!((n, qp.n()), (63, 63));
         // Inputs of either sign and several sizes, then the three slacks.
         let x: [f64; 63] = core::array::from_fn(|j| match j {
             0..60 => libm::sin(1.7 * j as f64 + 0.3) * 3.0,
@@ -211,7 +211,7 @@ mod tests {
         let mut with_slack = 0;
         let mut through_states = 0;
         for i in 0..qp.m() {
-            let row = &qp.a[i][..covered];
+            let row = &qp.a[i][..n];
             let dense: f64 = row.iter().zip(&x).map(|(a, x)| a * x).sum();
             let scale: f64 = row.iter().zip(&x).map(|(a, x)| libm::fabs(a * x)).sum();
             let norm_sq: f64 = row.iter().map(|a| a * a).sum();

@@ -2,20 +2,20 @@
 //! a short vector computed from x, as a condensed MPC's rows do through the predicted
 //! states of its nodes.
 
-/// Values of the rows' products with the solver's iterate over their leading columns
-/// `0..covered()`; the solver adds the products over the remaining columns from the dense
-/// rows. The values must equal those of the dense rows in [`QpProblem`](super::QpProblem)
-/// up to rounding: the solver scans rows by them for the most violated constraint. A
-/// `covered()` beyond the problem's variables makes the solver take every row densely.
+/// The rows' products with the solver's iterate, and their squared norms, from the
+/// problem's structure instead of the dense rows. They must equal those of the dense rows
+/// in [`QpProblem`](super::QpProblem) up to rounding: the solver scans rows by the values
+/// for the most violated constraint and scales rows by the norms. The solver takes them
+/// only for a problem of exactly [`RowValues::variables`] variables.
 pub trait RowValues {
-    /// The leading columns the values cover.
-    fn covered(&self) -> usize;
+    /// The number of variables of the problem the values are for.
+    fn variables(&self) -> usize;
     /// Called with the iterate before the values at it are asked for.
     fn prepare(&mut self, x: &[f64]);
-    /// `Σ_{j < covered} a_ij x_j` at the prepared iterate, or `None` for a row the solver
-    /// should multiply out densely.
+    /// `Σ_j a_ij x_j` at the prepared iterate, or `None` for a row the solver should
+    /// multiply out densely.
     fn value(&self, row: usize) -> Option<f64>;
-    /// `Σ_{j < covered} a_ij²`, or `None` for a row the solver should sum densely.
+    /// `Σ_j a_ij²`, or `None` for a row the solver should sum densely.
     fn norm_squared(&self, row: usize) -> Option<f64>;
 }
 
@@ -24,7 +24,7 @@ pub trait RowValues {
 pub struct DenseRows;
 
 impl RowValues for DenseRows {
-    fn covered(&self) -> usize {
+    fn variables(&self) -> usize {
         0
     }
 

@@ -110,30 +110,6 @@ impl RowSupport {
         sum
     }
 
-    /// Σ `row[j]·v[j]` over the support's columns from `start` on (none when that is the
-    /// problem's `n`).
-    #[inline(always)]
-    fn dot_from(&self, start: usize, n: usize, row: &[f64], v: &[f64]) -> f64 {
-        if start >= n {
-            return 0.0;
-        }
-        let [first, second] = self.ranges();
-        let stride = self.stride as usize;
-        let mut sum = 0.0;
-        if first.end > start {
-            // The first part's lattice points at or after `start`.
-            let skip = start.saturating_sub(first.start).div_ceil(stride);
-            for j in (first.start + skip * stride..first.end).step_by(stride) {
-                sum += row[j] * v[j];
-            }
-        }
-        let second = second.start.max(start)..second.end;
-        if !second.is_empty() {
-            sum += dot(&row[second.clone()], &v[second]);
-        }
-        sum
-    }
-
     /// True if every nonzero of `row` lies in the support.
     fn covers(&self, row: &[f64]) -> bool {
         let [a, b] = self.ranges();
@@ -159,14 +135,6 @@ impl RowSupport {
             stride: self.stride,
             second: (c(self.second.0), c(self.second.1)),
         }
-    }
-}
-
-/// The leading columns `rows` covers in a problem of `n` variables: none if it claims more.
-fn rows_covered<R: RowValues>(rows: &R, n: usize) -> usize {
-    match rows.covered() {
-        c if c <= n => c,
-        _ => 0,
     }
 }
 
@@ -400,8 +368,8 @@ impl<const N: usize, const M: usize> QpSolver<N, M> {
         self.solve_with_rows(settings, warm, &mut DenseRows)
     }
 
-    /// [`QpSolver::solve`], with the rows' values over their leading columns taken from
-    /// `rows` (see [`RowValues`]) wherever it has them.
+    /// [`QpSolver::solve`], with the rows' values and norms taken from `rows` (see
+    /// [`RowValues`]) wherever it has them.
     pub fn solve_with_rows<R: RowValues>(
         &mut self,
         settings: &Settings,
@@ -591,7 +559,7 @@ impl<const N: usize, const M: usize> QpSolver<N, M> {
     fn check<R: RowValues>(&mut self, settings: &Settings, rows: &R) -> Result<(), Status> {
         let n = self.problem.n();
         let m = self.problem.m();
-        let covered = rows_covered(rows, n);
+        let structured = rows.variables() == n;
         let p = &self.problem;
         for j in 0..n {
             let (lo, hi) = (p.lb[j], p.ub[j]);
@@ -621,7 +589,7 @@ impl<const N: usize, const M: usize> QpSolver<N, M> {
             };
             self.row_support[i] = support;
             let norm = crate::math::sqrt(match rows.norm_squared(i) {
-                Some(head) if covered > 0 => head + support.dot_from(covered, n, row, row),
+                Some(squared) if structured => squared,
                 _ => support.dot(row, row),
             });
             if lo.is_nan() || hi.is_nan() || !norm.is_finite() {
@@ -824,7 +792,7 @@ impl<const N: usize, const M: usize> QpSolver<N, M> {
         rows: &mut R,
     ) -> Option<(ActiveConstraint, f64)> {
         let n = self.problem.n();
-        let covered = rows_covered(rows, n);
+        let structured = rows.variables() == n;
         let mut prepared = false;
         let p = &self.problem;
         let tol = settings.primal_tolerance;
@@ -869,17 +837,15 @@ impl<const N: usize, const M: usize> QpSolver<N, M> {
             let (lo, hi) = (p.lb_a[i], p.ub_a[i]);
             let norm = self.row_norm[i];
             let support = &self.row_support[i];
-            let v = if covered == 0 {
-                support.dot(&p.a[i], &self.x[..n])
-            } else {
+            let v = if structured {
                 if !prepared {
                     rows.prepare(&self.x[..n]);
                     prepared = true;
                 }
-                match rows.value(i) {
-                    Some(head) => head + support.dot_from(covered, n, &p.a[i], &self.x[..n]),
-                    None => support.dot(&p.a[i], &self.x[..n]),
-                }
+                rows.value(i)
+                    .unwrap_or_else(|| support.dot(&p.a[i], &self.x[..n]))
+            } else {
+                support.dot(&p.a[i], &self.x[..n])
             };
             debug_assert!(
                 {

@@ -152,8 +152,6 @@ fn back_substitute<const N: usize>(
     }
 }
 
-/// True if `s`, what is left of the diagonal entry `hjj` of H for its Cholesky pivot, is
-/// finite and positive beyond rounding.
 /// One step of [`Factor::factorize`]: from row j of the Schur complement (`u_row`, the
 /// strict lower triangle's row j of `u`, and its diagonal), U_jj (returned, with 1/U_jj
 /// into `inv_diag`) and column j of U above the diagonal into `col[..j]`. Fails on a pivot
@@ -178,6 +176,8 @@ fn pivot_column<const N: usize>(
     Ok(ujj)
 }
 
+/// True if `s`, what is left of the diagonal entry `hjj` of H for its Cholesky pivot, is
+/// finite and positive beyond rounding.
 #[inline]
 fn positive_pivot(s: f64, hjj: f64) -> bool {
     s.is_finite() && s > 0.0 && s > 1e-14 * libm::fabs(hjj)

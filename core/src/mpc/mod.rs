@@ -720,7 +720,9 @@ impl Mpc {
         // Sizes were validated against the capacity when the configuration was accepted.
         let _ = self.solver.set_dims(nv, m);
         let coeff = |steps: usize| ts * ts * (steps as f64 - 0.5);
-        self.row_values.set_model(n, ts);
+        if structural {
+            self.row_values.set_model(n, ts);
+        }
         // The merit evaluated this plan's kinematics already, unless it changed since.
         let cache = self
             .kinematics_valid

@@ -185,8 +185,7 @@ mod tests {
             ]
         );
         let back = set.in_default_layout(&laid, nu);
-        let mut expected = ws.clone();
-        expected.clear();
+        let mut expected = WorkingSet::<80>::new();
         for &c in ws.as_slice() {
             if c != ActiveConstraint::LowerBound(64) {
                 expected.push(c);

@@ -250,6 +250,8 @@ impl<const N: usize> Factor<N> {
         // Every entry of the panel a step reads is written earlier in the same step.
         let cols = &mut self.panel;
         let mut diag = [0.0; BLOCK];
+        // The first block's update reads H (see the copy above).
+        let mut from_h = true;
         let mut top = dense;
         while top > 0 {
             let b = BLOCK.min(top);
@@ -270,7 +272,7 @@ impl<const N: usize> Factor<N> {
             }
             for r in 0..first {
                 let coeffs = cols.each_ref().map(|c| c[r]);
-                if top == dense {
+                if from_h {
                     sub_eight_scaled_from(&h[r][..=r], &mut self.u[r][..=r], coeffs, cols);
                 } else {
                     sub_eight_scaled(&mut self.u[r][..=r], coeffs, cols);
@@ -286,6 +288,7 @@ impl<const N: usize> Factor<N> {
                 self.u[j][..j].copy_from_slice(&cols[t][..j]);
             }
             top = first;
+            from_h = false;
         }
         Ok(())
     }

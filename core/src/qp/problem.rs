@@ -169,12 +169,18 @@ pub(crate) fn dot(a: &[f64], b: &[f64]) -> f64 {
 #[inline]
 pub(crate) fn sub_eight_scaled<const N: usize>(y: &mut [f64], a: [f64; 8], x: &[[f64; N]; 8]) {
     let len = y.len();
-    let [x0, x1, x2, x3, x4, x5, x6, x7] = x.each_ref().map(|r| &r[..len]);
+    let x = x.each_ref().map(|r| &r[..len]);
     for k in 0..len {
-        let low = (a[0] * x0[k] + a[1] * x1[k]) + (a[2] * x2[k] + a[3] * x3[k]);
-        let high = (a[4] * x4[k] + a[5] * x5[k]) + (a[6] * x6[k] + a[7] * x7[k]);
-        y[k] -= low + high;
+        y[k] -= eight_scaled(&a, &x, k);
     }
+}
+
+/// `Σ_t a[t]·x[t][k]`, summed pairwise: the term of the eight-row kernels.
+#[inline(always)]
+fn eight_scaled(a: &[f64; 8], x: &[&[f64]; 8], k: usize) -> f64 {
+    let low = (a[0] * x[0][k] + a[1] * x[1][k]) + (a[2] * x[2][k] + a[3] * x[3][k]);
+    let high = (a[4] * x[4][k] + a[5] * x[5][k]) + (a[6] * x[6][k] + a[7] * x[7][k]);
+    low + high
 }
 
 /// `y = src − Σ_t a[t]·x[t]` over the length of `y` (`src` and each `x[t]` at least as
@@ -188,11 +194,9 @@ pub(crate) fn sub_eight_scaled_from<const N: usize>(
 ) {
     let len = y.len();
     let src = &src[..len];
-    let [x0, x1, x2, x3, x4, x5, x6, x7] = x.each_ref().map(|r| &r[..len]);
+    let x = x.each_ref().map(|r| &r[..len]);
     for k in 0..len {
-        let low = (a[0] * x0[k] + a[1] * x1[k]) + (a[2] * x2[k] + a[3] * x3[k]);
-        let high = (a[4] * x4[k] + a[5] * x5[k]) + (a[6] * x6[k] + a[7] * x7[k]);
-        y[k] = src[k] - (low + high);
+        y[k] = src[k] - eight_scaled(&a, &x, k);
     }
 }
 

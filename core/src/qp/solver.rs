@@ -848,7 +848,7 @@ impl<const N: usize, const M: usize> QpSolver<N, M> {
                 support.dot(&p.a[i], &self.x[..n])
             };
             debug_assert!(
-                {
+                !structured || {
                     let x = &self.x[..n];
                     let dense = support.dot(&p.a[i], x);
                     let size = self.row_norm[i] * crate::math::sqrt(dot(x, x));

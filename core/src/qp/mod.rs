@@ -91,6 +91,7 @@
 
 mod factor;
 mod problem;
+mod row_support;
 mod row_values;
 mod settings;
 mod solution;

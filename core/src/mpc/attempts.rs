@@ -1,0 +1,184 @@
+//! The QP attempts of one SQP step: the QP with only the slacks it needs (none at first),
+//! again with those its multipliers or its infeasibility call for, until none are missing.
+
+use super::slacks::SlackSet;
+use super::{
+    Mpc, MpcQpSolver, HARD_CHANGE_HALVES, MAX_HORIZON, NUM_JOINTS, QP_VARIABLES, SLACKS_PER_NODE,
+    SOFT_CHANGE_HALVES,
+};
+use crate::qp::{ActiveConstraint, Status as QpStatus, WorkingSet};
+
+impl Mpc {
+    /// Solves the QP in storage (as [`Mpc::build_qp`] left it) into `qp_step`, its
+    /// working set into `working_set` (both in the default layout); returns the status, the
+    /// QP iterations spent and their work (in half units of the budget, see
+    /// [`HARD_CHANGE_HALVES`]).
+    ///
+    /// With `hard_qp_first`, the QP is solved with only the slacks it needs; every other
+    /// slack is fixed at zero, its column dropped. The first attempt of a sample has none
+    /// (the inputs alone, the soft rows as hard ones). By exact-penalty duality a solution
+    /// with the slacks of a set F is the full soft QP's optimum exactly when every slack s
+    /// outside F has a non-negative bound multiplier μ_s = L1 − Σ_r λ_r a_rs (over the rows
+    /// sharing it; H does not couple slacks and inputs), i.e. no group's multipliers
+    /// outweigh the L1 penalty. The slacks whose μ_s is negative join F and the QP is
+    /// solved again, warm; an infeasible attempt brings in the slacks of the rows that
+    /// block it (in its final working set or violated by its last iterate; every slack
+    /// when that finds none, or when all of them were in already). A sample's later
+    /// SQP steps start with the slacks its earlier ones needed. A slack costs a column and,
+    /// at zero, an active bound: the full soft QP of 8N variables carries 2N of both, while
+    /// a recorded motion's soft QPs end with one or two slacks above zero. All attempts
+    /// together spend at most the QP's own iteration cap, and at most `budget` half units
+    /// of work.
+    pub(super) fn solve_qp(
+        &mut self,
+        warm: &WorkingSet<QP_VARIABLES>,
+        budget: u32,
+        on_qp: &mut dyn FnMut(&MpcQpSolver),
+    ) -> (QpStatus, u32, u32) {
+        let n = self.config.horizon;
+        let nu = NUM_JOINTS * n;
+        let all = SlackSet::all(SLACKS_PER_NODE * n);
+        let cap = self.config.qp.max_iterations;
+        let mut settings = self.config.qp;
+        let mut slacks = if self.config.hard_qp_first {
+            self.needed_slacks
+        } else {
+            all
+        };
+        let mut start = warm.clone();
+        let (mut iterations, mut work) = (0, 0);
+        loop {
+            let halves = if slacks.is_empty() {
+                HARD_CHANGE_HALVES
+            } else {
+                SOFT_CHANGE_HALVES
+            };
+            settings.max_iterations = cap
+                .saturating_sub(iterations)
+                .min(budget.saturating_sub(work) / halves);
+            self.lay_out_slacks(slacks);
+            // Every slack starts at its bound (entries already present are skipped): free,
+            // it would start at −L1/L2, far below it.
+            let mut laid = slacks.laid_out(&start, nu);
+            for c in 0..slacks.len() {
+                laid.push(ActiveConstraint::LowerBound((nu + c) as u16));
+            }
+            let status = self
+                .solver
+                .solve_with_rows(&settings, Some(&laid), &mut self.row_values);
+            on_qp(&self.solver);
+            let its = self.solver.iterations();
+            iterations += its;
+            work += halves * its;
+            start = slacks.in_default_layout(self.solver.working_set(), nu);
+            let more = match status {
+                QpStatus::Optimal => self.slacks_wanted(slacks),
+                QpStatus::IterationLimit => SlackSet::NONE,
+                QpStatus::Infeasible if slacks != all => {
+                    let blocking = self.slacks_of_blocking_rows(slacks);
+                    if blocking.is_empty() {
+                        all
+                    } else {
+                        blocking
+                    }
+                }
+                _ if slacks != all => all,
+                _ => SlackSet::NONE,
+            };
+            if more.is_empty() {
+                self.needed_slacks = slacks;
+                self.working_set = start;
+                let x = self.solver.x();
+                self.qp_step[..nu].copy_from_slice(&x[..nu]);
+                for s in 0..all.len() {
+                    self.qp_step[nu + s] = slacks.column(s).map_or(0.0, |c| x[nu + c]);
+                }
+                return (status, iterations, work);
+            }
+            slacks = slacks.union(more);
+        }
+    }
+
+    /// Writes the slack columns of A for the layout of `slacks` (the i-th slack of the set
+    /// in column 6N + i, each row's coefficient where its own slack sits, zeros elsewhere)
+    /// and sets the QP's size to the inputs and those slacks.
+    pub(super) fn lay_out_slacks(&mut self, slacks: SlackSet) {
+        let nu = NUM_JOINTS * self.config.horizon;
+        let m = self.config.qp_rows();
+        let k = slacks.len();
+        // The rows' structural sparsity covers every slack column (see `fill_qp`); a QP
+        // without slacks reads none of them.
+        let qp = self.solver.problem_mut_same_pattern();
+        if !slacks.is_empty() {
+            for (row, entry) in qp.a.iter_mut().zip(&self.row_values.slacks).take(m) {
+                row[nu..nu + k].fill(0.0);
+                if let Some(c) = slacks.column(entry.slack as usize) {
+                    row[nu + c] = entry.coefficient;
+                }
+            }
+        }
+        let _ = self.solver.set_dims(nu + k, m);
+        self.row_values.lay_out_slacks(slacks, nu);
+    }
+
+    /// After an infeasible attempt, the slacks outside `slacks` of the rows that proved it:
+    /// those in the final working set, and the one its last iterate violates most (the
+    /// row no step could bring in).
+    fn slacks_of_blocking_rows(&self, slacks: SlackSet) -> SlackSet {
+        let p = self.solver.problem();
+        let (n, m) = (p.n(), p.m());
+        let x = &self.solver.x()[..n];
+        let mut rows = SlackSet::NONE;
+        for c in self.solver.working_set().as_slice() {
+            if let ActiveConstraint::LowerRow(r) | ActiveConstraint::UpperRow(r) = *c {
+                rows = rows.union(SlackSet::one(
+                    self.row_values.slacks[r as usize].slack as usize,
+                ));
+            }
+        }
+        let mut worst = (0.0, None);
+        for r in 0..m {
+            let row = &p.a[r][..n];
+            let norm = crate::math::sqrt(row.iter().map(|a| a * a).sum());
+            if norm == 0.0 {
+                continue;
+            }
+            let value: f64 = row.iter().zip(x).map(|(a, x)| a * x).sum();
+            let violation = (p.lb_a[r] - value).max(value - p.ub_a[r]) / norm;
+            if violation > worst.0 {
+                worst = (violation, Some(r));
+            }
+        }
+        if let (_, Some(r)) = worst {
+            rows = rows.union(SlackSet::one(self.row_values.slacks[r].slack as usize));
+        }
+        rows.without(slacks)
+    }
+
+    /// The slacks outside `slacks` whose bound multiplier μ_s = L1 − Σ_r λ_r a_rs, at the
+    /// solution in the solver, is negative (see [`Mpc::solve_qp`]).
+    fn slacks_wanted(&self, slacks: SlackSet) -> SlackSet {
+        let n = self.config.horizon;
+        let m = self.config.qp_rows();
+        let tolerance = self.config.qp.dual_tolerance * (1.0 + self.config.slack_l1);
+        let mut pull = [0.0; SLACKS_PER_NODE * MAX_HORIZON];
+        for (&l, entry) in self
+            .solver
+            .lambda_rows()
+            .iter()
+            .zip(&self.row_values.slacks)
+            .take(m)
+        {
+            if l != 0.0 {
+                pull[entry.slack as usize] += l * entry.coefficient;
+            }
+        }
+        let mut wanted = SlackSet::NONE;
+        for (s, p) in pull.iter().enumerate().take(SLACKS_PER_NODE * n) {
+            if !slacks.contains(s) && self.config.slack_l1 - p < -tolerance {
+                wanted = wanted.union(SlackSet::one(s));
+            }
+        }
+        wanted
+    }
+}

@@ -1,11 +1,20 @@
 //! The warm start of a sample: the previous plan and working set, shifted by a node.
 
-use super::{Mpc, NUM_JOINTS, SLACKS_PER_NODE};
+use super::{Mpc, NUM_JOINTS, QP_VARIABLES, SLACKS_PER_NODE};
 use crate::qp::{ActiveConstraint, WorkingSet};
 
 impl Mpc {
     /// Drops the first node of the plan and of the working set after a sample has been
     /// applied, so the next sample starts from the remainder (the last input repeats).
+    ///
+    /// The new last node has no rows of its own in the shifted set. It inherits those of
+    /// the node before it: with the last input repeated, a test point held at the table
+    /// or a joint at its speed limit there is at it one node later too. Left out, such a
+    /// row is the first the QP adds back, and meanwhile the one before it tends to show
+    /// a wrong-signed multiplier and leave, only to return: the paper scenario and the
+    /// four recorded motions took 8–34 % more working-set changes in all that way. The
+    /// input bounds are not inherited: the repeated input is a guess that seldom stays at
+    /// its bound, and inheriting them changed the plans for the worse on one motion.
     pub(super) fn shift(&mut self) {
         let n = self.config.horizon;
         self.plan.copy_within(1..n, 0);
@@ -39,6 +48,24 @@ impl Mpc {
             };
             if let Some(m) = moved {
                 shifted.push(m);
+            }
+        }
+        if n >= 2 {
+            let before_last = ((n - 2) * rows) as u16..((n - 1) * rows) as u16;
+            let next = |r: u16| before_last.contains(&r).then(|| r + rows as u16);
+            let mut inherited = WorkingSet::<QP_VARIABLES>::new();
+            for c in shifted.as_slice() {
+                let copy = match *c {
+                    ActiveConstraint::LowerRow(r) => next(r).map(ActiveConstraint::LowerRow),
+                    ActiveConstraint::UpperRow(r) => next(r).map(ActiveConstraint::UpperRow),
+                    _ => None,
+                };
+                if let Some(copy) = copy {
+                    inherited.push(copy);
+                }
+            }
+            for c in inherited.as_slice() {
+                shifted.push(*c);
             }
         }
         self.working_set = shifted;

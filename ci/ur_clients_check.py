@@ -62,7 +62,8 @@ if mode == "rtde":
     th = stream_speedj(s, 1.0)
     th.join(0.8)
     qd, qd2 = r.getActualQd(), r2.getActualQd()
-    q, q2, t1 = r.getActualQ(), r2.getActualQ(), r.getTimestamp()
+    q, t1 = r.getActualQ(), r.getTimestamp()
+    q2, t2 = r2.getActualQ(), r2.getTimestamp()
     check(close(qd, QD, 1e-3), "default recipe: actual_qd = commanded %s ~ %s" % (QD, [round(v, 4) for v in qd]))
     check(close(qd2, QD, 1e-3), "explicit recipe: actual_qd = commanded (%s)" % [round(v, 4) for v in qd2])
     # Displacement: integral of a lagged, accel-limited ramp; bounded by QD·T and QD·(T − ramp − lag).
@@ -70,10 +71,17 @@ if mode == "rtde":
     T = t1 - t0
     ok = all(abs(q[i] - q0[i]) <= abs(QD[i]) * T + 1e-6 and abs(q[i] - q0[i]) >= abs(QD[i]) * (T - 0.2) - 1e-6 for i in range(6))
     check(ok and T > 0.7, "actual_q advanced by the integral of the commanded speed over %.3f s" % T)
-    check(close(q, q2, 0.3 * 0.01), "both recipes agree on actual_q within one 10 ms sample")
+    # Each interface keeps the last packet its own thread received, so the two samples can
+    # be some packets apart on a loaded machine: while moving they agree to the commanded
+    # speed times their timestamps' difference (plus 10 ms, for a packet arriving between
+    # a getter and its timestamp), at rest exactly.
+    dt = abs(t1 - t2) + 0.01
+    moving = all(abs(q[i] - q2[i]) <= abs(QD[i]) * dt + 1e-6 for i in range(6))
+    check(moving, "both recipes agree on actual_q while moving (samples %.3f s apart)" % abs(t1 - t2))
     s.sendall(b"stopj(4.0)\n")
     time.sleep(0.3)
     check(close(r.getActualQd(), [0] * 6, 1e-9), "stopj brings actual_qd to zero")
+    check(close(r.getActualQ(), r2.getActualQ(), 1e-9), "both recipes agree on actual_q at rest")
     r.disconnect()
     r2.disconnect()
 elif mode == "urx":

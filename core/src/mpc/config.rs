@@ -82,7 +82,10 @@ pub struct MpcConfig {
     /// costs about 1.5 times as much, counts 1.5. 0 for no limit but each QP's own cap. No
     /// SQP step starts once the budget is spent, and a QP that reaches what is left of it
     /// stops there (its iterate is used as on an iteration cap). Bounds the worst-case time
-    /// of a sample.
+    /// of a sample, together with the SQP step count: what it does not count is each QP's
+    /// fixed part (the factorization and the warm start's installs, which grow with the
+    /// number of active constraints), so a sample pressed against many constraints at once
+    /// can take several times the mean within it.
     pub qp_budget: u32,
     /// QP solver settings (its iteration cap bounds the time per SQP step).
     pub qp: Settings,

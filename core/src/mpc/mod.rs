@@ -30,14 +30,15 @@
 //!
 //! **Iteration.** Up to `sqp_iterations` Gauss–Newton steps per sample, each a QP solved by
 //! the in-house dual active-set solver; the plan is warm-started by shifting the previous
-//! one by a node, and the QP by shifting its previous working set likewise (and by the last
-//! SQP step's set within a sample). A step is taken whole when it lowers the exact-penalty
-//! merit of the nonlinear problem ([`merit`]), else halved until it does (at most
-//! `max_step_halvings` times): full Gauss–Newton steps can otherwise cycle between two
-//! plans when the reference pulls the arm hard against a curved constraint. The loop exits
-//! early when the QP's step is below `sqp_tolerance`, or when the sample's QP work budget
-//! is spent ([`MpcConfig::qp_budget`]: it bounds the worst-case time of a sample). No
-//! inverse kinematics anywhere: the optimizer works on joint angles.
+//! one by a node, and the QP by shifting its previous working set likewise, the new last
+//! node inheriting the rows of the node before it (and by the last SQP step's set within a
+//! sample). A step is taken whole when it lowers the exact-penalty merit of the nonlinear
+//! problem ([`merit`]), else halved until it does (at most `max_step_halvings` times): full
+//! Gauss–Newton steps can otherwise cycle between two plans when the reference pulls the arm
+//! hard against a curved constraint. The loop exits early when the QP's step is below
+//! `sqp_tolerance`, or when the sample's QP work budget is spent ([`MpcConfig::qp_budget`]:
+//! it bounds the worst-case time of a sample). No inverse kinematics anywhere: the optimizer
+//! works on joint angles.
 //!
 //! **Code.** This file holds the controller and its SQP loop. One job per module beside it:
 //! `config` the problem's numbers; `warm_start` the shift of plan and working set;

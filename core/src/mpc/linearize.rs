@@ -306,7 +306,8 @@ fn set_one_sided<const N: usize, const M: usize>(
 /// Every Type-1 constraint (each plane against each Type-1 point), then every Type-2 one
 /// (each ellipsoid against each Type-2 point), at the test points of `frames`: `row` gets
 /// the margin's gradient in the joint angles and the margin (m or δ units, ≥ 0 when met),
-/// in the order of the QP's rows.
+/// in the order of the QP's rows. Inlined into its closures' caller: as a call it cost
+/// 0.65 % more instructions per control step (measured).
 #[inline(always)]
 fn for_each_obstacle(cfg: &MpcConfig, frames: &JointFrames, mut row: impl FnMut(&Joints, f64)) {
     for plane in cfg.planes.iter() {

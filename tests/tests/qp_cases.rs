@@ -1,7 +1,7 @@
 //! The core QP solver on constructed cases: infeasibility, the iteration cap, warm starts
 //! from the optimal working set, empty problems, capacity limits, ill-conditioned H,
 //! badly scaled rows and linearly dependent equalities; which rows the feasibility scan
-//! looks at; the certified distance bound.
+//! looks at; the certified distance bound and the multipliers it certifies with.
 #![allow(clippy::needless_range_loop)] // index loops mirror the maths
 
 use rand::{Rng, SeedableRng};
@@ -524,6 +524,84 @@ fn distance_bound_covers_the_distance_to_the_new_optimum() {
             certified += 1;
         }
         assert_eq!(certified, 300);
+    });
+}
+
+/// `distance_bound` certifies with the multipliers it is given, not with the solver's own:
+/// after a solve, multipliers of half the size (still of the right signs) give exactly the
+/// formula's bound, (‖r‖ + √(‖r‖² + 2μC)) / μ with r = Hx₀ + g − λ_x − Aᵀλ_A and C the
+/// complementarity gap, recomputed here from the problem's data.
+#[test]
+fn distance_bound_uses_the_multipliers_passed() {
+    with_large_stack(|| {
+        let mut rng = ChaCha8Rng::seed_from_u64(22);
+        let mut solver = boxed_solver();
+        let settings = Settings::default();
+        let modulus = 0.5;
+        let mut with_active_rows = 0;
+        for case in 0..50 {
+            let n = rng.random_range(2..=30usize);
+            let m = rng.random_range(1..=40usize);
+            let spec = RandomQpSpec {
+                n,
+                m,
+                active: rng.random_range(1..=n.min(m)),
+                weak: 0.0,
+                redundant: 0,
+                h_spread: 0.0,
+                row_spread: 0.0,
+                diagonal_tail: 0,
+            };
+            let (rec, _) = random_qp(&mut rng, &spec);
+            rec.load_into(solver.problem_mut()).unwrap();
+            assert_eq!(solver.solve(&settings, None), Status::Optimal);
+            let x0 = solver.x().to_vec();
+            let half = |l: &[f64]| l.iter().map(|v| 0.5 * v).collect::<Vec<_>>();
+            let lambda_bounds = half(solver.lambda_bounds());
+            let lambda_rows = half(solver.lambda_rows());
+            with_active_rows += usize::from(lambda_rows.iter().any(|l| *l != 0.0));
+            let bound = solver
+                .distance_bound(&x0, &lambda_bounds, &lambda_rows, modulus, &settings)
+                .unwrap_or_else(|| panic!("case {case}: the optimum is feasible"));
+
+            let mut r: Vec<f64> = (0..n)
+                .map(|i| {
+                    let hx: f64 = (0..n).map(|j| rec.h[i * n + j] * x0[j]).sum();
+                    hx + rec.g[i] - lambda_bounds[i]
+                })
+                .collect();
+            let gap_of = |value: f64, lo: f64, hi: f64, l: f64| {
+                if l > 0.0 {
+                    l * (value - lo).max(0.0)
+                } else if l < 0.0 {
+                    -l * (hi - value).max(0.0)
+                } else {
+                    0.0
+                }
+            };
+            let mut gap = 0.0;
+            for j in 0..n {
+                gap += gap_of(x0[j], rec.lb[j], rec.ub[j], lambda_bounds[j]);
+            }
+            for i in 0..m {
+                let row = &rec.a[i * n..(i + 1) * n];
+                let value: f64 = row.iter().zip(&x0).map(|(a, x)| a * x).sum();
+                gap += gap_of(value, rec.lb_a[i], rec.ub_a[i], lambda_rows[i]);
+                for j in 0..n {
+                    r[j] -= lambda_rows[i] * row[j];
+                }
+            }
+            let r_norm = r.iter().map(|v| v * v).sum::<f64>().sqrt();
+            let expected = (r_norm + (r_norm * r_norm + 2.0 * modulus * gap).sqrt()) / modulus;
+            assert!(
+                (bound - expected).abs() <= 1e-9 * (1.0 + expected),
+                "case {case}: bound {bound:e}, formula {expected:e}"
+            );
+        }
+        assert!(
+            with_active_rows >= 25,
+            "{with_active_rows} of 50 cases have an active row"
+        );
     });
 }
 

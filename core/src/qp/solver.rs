@@ -845,13 +845,8 @@ impl<const N: usize, const M: usize> QpSolver<N, M> {
             r[j] = dot(&p.h[j][..n], &x0[..n]) + p.g[j] - lambda_bounds[j];
         }
         for i in 0..m {
-            side(
-                self.row_times(i, x0),
-                p.lb_a[i],
-                p.ub_a[i],
-                self.lambda_rows[i],
-            )?;
-            let l = self.lambda_rows[i];
+            let l = lambda_rows[i];
+            side(self.row_times(i, x0), p.lb_a[i], p.ub_a[i], l)?;
             if l != 0.0 {
                 for range in self.row_support[i].ranges() {
                     axpy(-l, &p.a[i][range.clone()], &mut r[range]);

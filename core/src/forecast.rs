@@ -78,18 +78,29 @@ impl Default for LinearExtrapolation {
 }
 
 impl HandPredictor for LinearExtrapolation {
+    /// Samples with a non-finite time or pose (a tracker glitch) and samples not newer than
+    /// the last one taken are ignored: one of them would otherwise spoil the filtered
+    /// velocity for good, or move the extrapolation's origin back in time.
     fn observe(&mut self, t: f64, pose: &Pose) {
+        let finite = t.is_finite()
+            && pose
+                .position
+                .iter()
+                .chain(pose.orientation.iter())
+                .all(|v| v.is_finite());
+        let newer = self.last.as_ref().is_none_or(|(t_last, _)| t > *t_last);
+        if !finite || !newer {
+            return;
+        }
         if let Some((t_last, last)) = &self.last {
             let dt = t - t_last;
-            if dt > 0.0 {
-                let mut raw = (pose.position - last.position) / dt;
-                let speed = raw.norm();
-                if speed > self.max_speed {
-                    raw *= self.max_speed / speed;
-                }
-                let alpha = dt / (self.velocity_time_constant + dt);
-                self.velocity += (raw - self.velocity) * alpha;
+            let mut raw = (pose.position - last.position) / dt;
+            let speed = raw.norm();
+            if speed > self.max_speed {
+                raw *= self.max_speed / speed;
             }
+            let alpha = dt / (self.velocity_time_constant + dt);
+            self.velocity += (raw - self.velocity) * alpha;
         }
         // Keep the quaternion sign continuous so held orientations never flip.
         let orientation = match &self.last {

@@ -116,12 +116,16 @@ pub struct JointFrames {
 }
 
 impl JointFrames {
-    /// Position (m, base frame) of a point fixed in frame `frame` at `offset` (m, that frame).
+    /// Position (m, base frame) of a point fixed in frame `frame` at `offset` (m, that frame);
+    /// a frame beyond the flange (6) is taken as the flange, as in
+    /// [`JointFrames::point_jacobian`].
     pub fn point(&self, frame: usize, offset: &Vec3) -> Vec3 {
+        let frame = frame.min(NUM_FRAMES - 1);
         self.origin[frame] + self.rotation[frame] * offset
     }
 
-    /// The unit axis of joint `joint` (0-based: 0 is the base joint) in the base frame.
+    /// The unit axis of joint `joint` (0-based: 0 is the base joint, 5 the last; a larger
+    /// index panics like any index out of range) in the base frame.
     pub fn joint_axis(&self, joint: usize) -> Vec3 {
         self.rotation[joint].column(2).into_owned()
     }

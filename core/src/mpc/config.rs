@@ -17,6 +17,9 @@ pub const MAX_TEST_POINTS: usize = 4;
 pub const MAX_PLANES: usize = 4;
 /// Most checks inside the first interval ([`MpcConfig::interval_checks`]).
 pub const MAX_INTERVAL_CHECKS: usize = 4;
+/// Most halvings of a line search ([`MpcConfig::max_step_halvings`]): 2⁻⁶⁰ of a step is
+/// below the rounding of any plan, and more would only cost time.
+pub const MAX_STEP_HALVINGS: u32 = 60;
 /// Most Type-2 obstacles.
 pub const MAX_ELLIPSOIDS: usize = 2;
 
@@ -69,8 +72,9 @@ pub struct MpcConfig {
     /// Early exit when the largest change of any planned acceleration is below this
     /// (rad/s²).
     pub sqp_tolerance: f64,
-    /// Line search of each SQP step: when the full step does not lower the exact-penalty
-    /// merit, it is halved up to this many times (0: always take full steps).
+    /// Line search of each SQP step: when the full step raises the exact-penalty merit,
+    /// it is halved up to this many times (0: always take full steps; at most
+    /// [`MAX_STEP_HALVINGS`]).
     pub max_step_halvings: u32,
     /// Solve each QP first with the slacks fixed at zero, and bring in only the slacks whose
     /// rows' multipliers outweigh the L1 penalty (or, when it is infeasible, those of the
@@ -192,15 +196,27 @@ impl MpcConfig {
         if !positive(self.slack_l1) || !positive(self.slack_l2) {
             return Err(ConfigError::Slack);
         }
-        if self.sqp_iterations == 0 || !positive(self.sqp_tolerance) {
+        if self.sqp_iterations == 0
+            || !positive(self.sqp_tolerance)
+            || self.max_step_halvings > MAX_STEP_HALVINGS
+        {
             return Err(ConfigError::Sqp);
+        }
+        if !self.qp.is_valid() || self.qp.max_iterations == 0 {
+            return Err(ConfigError::QpSettings);
+        }
+        if !self.min_manipulability.is_finite() {
+            return Err(ConfigError::Manipulability);
         }
         let points_ok = self
             .type1_points
             .iter()
             .chain(self.type2_points.iter())
             .all(|p| {
-                p.frame <= NUM_JOINTS && p.radius >= 0.0 && p.offset.iter().all(|v| v.is_finite())
+                p.frame <= NUM_JOINTS
+                    && p.radius.is_finite()
+                    && p.radius >= 0.0
+                    && p.offset.iter().all(|v| v.is_finite())
             });
         if !points_ok {
             return Err(ConfigError::TestPoints);
@@ -236,8 +252,13 @@ pub enum ConfigError {
     Limits,
     /// A slack penalty is not positive.
     Slack,
-    /// No SQP steps, or a non-positive tolerance.
+    /// No SQP steps, a non-positive tolerance, or more step halvings than
+    /// [`MAX_STEP_HALVINGS`].
     Sqp,
+    /// A QP tolerance is negative or not finite, or the QP iteration cap is 0.
+    QpSettings,
+    /// The manipulability bound is not a finite number.
+    Manipulability,
     /// A test point has a bad frame, offset or radius.
     TestPoints,
     /// More constraints per node, or checks inside the first interval, than the fixed
@@ -258,9 +279,15 @@ impl core::fmt::Display for ConfigError {
                 "limits must be positive and each lower joint limit below its upper one"
             }
             ConfigError::Slack => "slack penalties must be positive",
-            ConfigError::Sqp => "at least one SQP step and a positive tolerance are needed",
+            ConfigError::Sqp => {
+                "at least one SQP step, a positive tolerance and at most 60 step halvings are needed"
+            }
+            ConfigError::QpSettings => {
+                "QP tolerances must be finite and non-negative, and the QP iteration cap positive"
+            }
+            ConfigError::Manipulability => "the manipulability bound must be a finite number",
             ConfigError::TestPoints => {
-                "a test point has a frame beyond 6, a negative radius or a non-finite offset"
+                "a test point has a frame beyond 6, a negative or infinite radius, or a non-finite offset"
             }
             ConfigError::TooManyConstraints => {
                 "too many constraints per horizon node for the fixed storage"

@@ -18,8 +18,9 @@ impl Mpc {
         }
     }
 
-    /// The step fraction to take (1, ½, ¼ …): the first whose plan has a lower merit than
-    /// `current`, or the smallest tried. Returns it with the merit of its plan.
+    /// The step fraction to take (1, ½, ¼ …): the first whose plan has a merit no higher
+    /// than `current` (a zero step is taken whole), or the smallest tried. Returns it with
+    /// the merit of its plan.
     pub(super) fn line_search(
         &mut self,
         state: &RobotState,
@@ -43,7 +44,7 @@ impl Mpc {
                 &trial[..n],
                 &mut |i, frames| buffer[i] = *frames,
             );
-            if value < current || halvings >= self.config.max_step_halvings {
+            if value <= current || halvings >= self.config.max_step_halvings {
                 // The plan about to be taken is the one just evaluated.
                 self.current = other;
                 self.kinematics_valid = true;

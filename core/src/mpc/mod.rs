@@ -55,7 +55,9 @@ mod node_rows;
 mod slacks;
 mod warm_start;
 
-pub use config::{ConfigError, Forecast, MpcConfig, MAX_HORIZON, MAX_INTERVAL_CHECKS};
+pub use config::{
+    ConfigError, Forecast, MpcConfig, MAX_HORIZON, MAX_INTERVAL_CHECKS, MAX_STEP_HALVINGS,
+};
 
 use crate::forecast::Pose;
 use crate::kinematics::{Arm, JointFrames};
@@ -116,6 +118,7 @@ pub enum MpcStatus {
     /// A QP failed numerically; the previous plan was kept.
     QpNumericalFailure,
     /// The state or the forecast had a non-finite number; the previous plan was kept.
+    /// With a non-finite state the speed command is zero (a stop).
     InvalidInput,
 }
 
@@ -164,7 +167,8 @@ pub struct StepReport {
     /// QP work spent, in the units of [`MpcConfig::qp_budget`] (rounded up): the hard
     /// QP's working-set changes, and those of the soft QP counted 1.5 times.
     pub qp_work: u32,
-    /// Largest slack of the final QP (constraint units: rad, rad/s, m or δ).
+    /// Largest slack of the plan after the last step: the last QP's slacks, taken by the
+    /// line search's fraction (constraint units: rad, rad/s, m or δ).
     pub max_slack: f64,
     /// Largest planned-acceleration change the last QP proposed (rad/s²).
     pub last_step: f64,
@@ -269,9 +273,8 @@ impl Mpc {
         &self.plan[..self.config.horizon]
     }
 
-    /// The QP solver with its last solution (for inspection). Its problem storage may
-    /// already hold the next linearization (see the early exit in the module docs); to see
-    /// each QP with its solution, use [`Mpc::step_observed`].
+    /// The QP solver with the last QP it solved and its solution (for inspection); to see
+    /// every QP of a sample with its solution, use [`Mpc::step_observed`].
     pub fn solver(&self) -> &MpcQpSolver {
         &self.solver
     }
@@ -346,6 +349,10 @@ impl Mpc {
         if !finite_state || !finite_forecast {
             report.status = MpcStatus::InvalidInput;
             self.finish(state, &mut report);
+            if !finite_state {
+                // No speed to add the plan's change to: ask for a stop.
+                report.speed_command = Joints::zeros();
+            }
             return report;
         }
         let buffer = &mut self.kinematics[self.current];

@@ -111,9 +111,12 @@ impl<const N: usize, const M: usize> QpProblem<N, M> {
         self.m
     }
 
-    /// The objective ½xᵀHx + gᵀx at `x` (first `n` entries read).
+    /// The objective ½xᵀHx + gᵀx at `x` (first `n` entries read; NaN when `x` is shorter).
     pub fn objective(&self, x: &[f64]) -> f64 {
         let n = self.n;
+        if x.len() < n {
+            return f64::NAN;
+        }
         let mut quad = 0.0;
         let mut lin = 0.0;
         for i in 0..n {

@@ -7,13 +7,14 @@ pub struct Settings {
     /// Hard cap on working-set changes (constraint additions and removals) per solve.
     pub max_iterations: u32,
     /// A constraint counts as violated when its violation, measured on the row scaled to
-    /// unit Euclidean norm, exceeds `primal_tolerance · max(1, |bound|/‖row‖)`.
+    /// unit Euclidean norm, exceeds `primal_tolerance · (1 + |bound|/‖row‖)` (a variable
+    /// bound: `primal_tolerance · (1 + |bound|)`).
     pub primal_tolerance: f64,
     /// A constraint is linearly dependent on the active ones when the part of its normal
     /// outside their span (in the metric of H⁻¹) is below this fraction of the whole.
     pub dependency_tolerance: f64,
-    /// Multipliers of a warm-start working set more negative than this (relative to the
-    /// largest multiplier) are dropped before iterating.
+    /// Multipliers of a warm-start working set more negative than
+    /// `−dual_tolerance · (1 + largest |multiplier|)` are dropped before iterating.
     pub dual_tolerance: f64,
 }
 
@@ -25,6 +26,21 @@ impl Settings {
         dependency_tolerance: 1e-11,
         dual_tolerance: 1e-12,
     };
+}
+
+impl Settings {
+    /// True when every tolerance is a finite, non-negative number: a solve refuses other
+    /// settings (with `NumericalFailure`), since a NaN tolerance would make every
+    /// comparison false and every constraint look satisfied.
+    pub fn is_valid(&self) -> bool {
+        [
+            self.primal_tolerance,
+            self.dependency_tolerance,
+            self.dual_tolerance,
+        ]
+        .iter()
+        .all(|t| t.is_finite() && *t >= 0.0)
+    }
 }
 
 impl Default for Settings {

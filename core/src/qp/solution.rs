@@ -13,7 +13,9 @@ pub enum Status {
     /// No x satisfies the constraints (contradictory bounds, or a violated constraint that
     /// no removal of active constraints can fix).
     Infeasible,
-    /// H not positive definite, non-finite data or a breakdown of the factorization.
+    /// H not positive definite, non-finite data, settings that are not valid
+    /// ([`Settings::is_valid`](super::Settings::is_valid)) or a breakdown of the
+    /// factorization.
     NumericalFailure,
 }
 

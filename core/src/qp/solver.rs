@@ -77,8 +77,11 @@ pub struct QpSolver<const N: usize, const M: usize> {
 impl<const N: usize, const M: usize> QpSolver<N, M> {
     /// A solver with an empty problem. The value is large for big capacities (about
     /// 8·(4N² + MN) bytes): on a small stack create it once in a static or on the heap and
-    /// call [`QpSolver::reset`] to clear it in place.
+    /// call [`QpSolver::reset`] to clear it in place. Capacities beyond 65535 variables or
+    /// rows do not compile (indices are 16-bit).
     pub const fn new() -> Self {
+        // Variables and rows are named by u16 indices in the working set and the scans.
+        const { assert!(N <= u16::MAX as usize && M <= u16::MAX as usize) };
         Self {
             problem: QpProblem::new(),
             factor: Factor::new(),
@@ -433,6 +436,9 @@ impl<const N: usize, const M: usize> QpSolver<N, M> {
     fn validate<R: RowValues>(&mut self, settings: &Settings, rows: &R) -> Result<(), Status> {
         if self.validated_with == Some(*settings) {
             return Ok(());
+        }
+        if !settings.is_valid() {
+            return Err(Status::NumericalFailure);
         }
         self.check(settings, rows)?;
         self.validated_with = Some(*settings);

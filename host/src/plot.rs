@@ -53,10 +53,11 @@ pub fn figure(path: &Path, t: &[f64], panels: &[Panel]) -> Result<()> {
         let (mut lo, mut hi) = finite.fold((f64::INFINITY, f64::NEG_INFINITY), |(a, b), v| {
             (a.min(v), b.max(v))
         });
-        if !lo.is_finite() {
-            (lo, hi) = (0.0, 1.0);
+        let mut pad = ((hi - lo) * 0.05).max(1e-9);
+        // No finite value, or a range too wide for f64 (the axis' key points never end).
+        if !(lo.is_finite() && (hi - lo + 2.0 * pad).is_finite()) {
+            (lo, hi, pad) = (0.0, 1.0, 0.05);
         }
-        let pad = ((hi - lo) * 0.05).max(1e-9);
         let mut chart = ChartBuilder::on(area)
             .caption(&panel.title, ("sans-serif", 16))
             .margin(8)

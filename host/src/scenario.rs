@@ -115,6 +115,15 @@ impl Scenario for PaperScenario {
     }
 }
 
+/// How far from 1 the norm of a scenario file's quaternion may be (rounding of the printed
+/// digits, not a different rotation).
+const UNIT_QUATERNION_TOLERANCE: f64 = 1e-3;
+/// Largest coordinate a scenario file's position may have (m): a robot cell, or a recorded
+/// arm, is metres across; more is a unit mistake (and overflows in interpolation and plots).
+const MAX_POSITION_M: f64 = 100.0;
+/// Largest first time of a scenario file (s): its times count from the start of the motion.
+const MAX_FIRST_TIME_S: f64 = 3600.0;
+
 /// A sampled pose trajectory (CSV `t,px,py,pz,qw,qx,qy,qz`), linearly interpolated in
 /// position and normalized-linearly in orientation; before the first and after the last
 /// sample it holds.
@@ -124,10 +133,14 @@ pub struct SampledScenario {
 }
 
 impl SampledScenario {
-    /// Reads a CSV file with the header `t,px,py,pz,qw,qx,qy,qz`; times must increase.
+    /// Reads a CSV file with the header `t,px,py,pz,qw,qx,qy,qz`: times in seconds from the
+    /// start of the motion, increasing; positions in metres (at most 100 in magnitude);
+    /// unit quaternions (norm within 10⁻³ of 1). Blank lines and `#` comments are skipped.
     pub fn from_csv(path: &Path) -> Result<Self> {
         let text = std::fs::read_to_string(path)
             .with_context(|| format!("cannot read scenario {}", path.display()))?;
+        // A byte-order mark (some spreadsheet exports write one) is not part of the header.
+        let text = text.strip_prefix('\u{feff}').unwrap_or(&text);
         let mut lines = text.lines().enumerate();
         let header = lines
             .next()
@@ -141,17 +154,35 @@ impl SampledScenario {
         }
         let mut samples: Vec<(f64, Pose)> = Vec::new();
         for (index, line) in lines {
-            if line.trim().is_empty() {
+            if crate::cli::numbers::is_blank_or_comment(line) {
                 continue;
             }
             let v = crate::cli::numbers::parse_array::<8>(line)
                 .with_context(|| format!("{}:{}", path.display(), index + 1))?;
             let q = Quat::new(v[4], v[5], v[6], v[7]);
-            if q.norm() < 0.5 {
+            let norm = q.norm();
+            let unit = (norm - 1.0).abs() <= UNIT_QUATERNION_TOLERANCE;
+            if !unit {
                 bail!(
-                    "{}:{}: the quaternion is not a unit quaternion",
+                    "{}:{}: the quaternion (norm {norm:.6}) is not a unit quaternion",
                     path.display(),
                     index + 1
+                );
+            }
+            if v[1..4].iter().any(|x| x.abs() > MAX_POSITION_M) {
+                bail!(
+                    "{}:{}: a position beyond {MAX_POSITION_M} m (the file's unit must be metres)",
+                    path.display(),
+                    index + 1
+                );
+            }
+            if samples.is_empty() && v[0].abs() > MAX_FIRST_TIME_S {
+                bail!(
+                    "{}:{}: the first time is {} s; times are seconds from the start of the \
+                     motion (the first near 0), not timestamps",
+                    path.display(),
+                    index + 1,
+                    v[0]
                 );
             }
             if let Some((t_last, _)) = samples.last() {

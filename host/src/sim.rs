@@ -147,6 +147,10 @@ impl TimeStats {
     }
 }
 
+/// Control steps whose records are reserved before a run (ten minutes of samples); a
+/// longer run's storage grows as it goes.
+const RESERVED_STEPS: usize = 6000;
+
 /// One constraint's record over the run.
 #[derive(Clone, Debug, Default, Serialize)]
 pub struct ConstraintRecord {
@@ -277,6 +281,8 @@ pub fn run(
     let arm = *mpc.arm();
     let ts = cfg.ts;
     let steps = (options.duration / ts).round().max(0.0) as usize;
+    // Storage grows with the run; reserved up front only for a run of usual length.
+    let reserved = steps.min(RESERVED_STEPS);
     let mut plant: Box<dyn Plant> = match options.arm {
         SimArm::InProcess => Box::new(SimulatedUr5::new(options.plant, start_joints())),
         SimArm::Emulator(version) => {
@@ -285,7 +291,7 @@ pub fn run(
     };
     let mut predictor = LinearExtrapolation::default();
     let mut forecast = [scenario.pose(0.0); MAX_HORIZON];
-    let mut log = Vec::with_capacity(steps);
+    let mut log = Vec::with_capacity(reserved);
     let mut summary = Summary {
         scenario: scenario.name(),
         ..Default::default()
@@ -332,11 +338,11 @@ pub fn run(
 
     let table = cfg.planes.first().copied();
     let ellipsoid = cfg.ellipsoids.first().copied();
-    let mut times = Vec::with_capacity(steps);
-    let mut cpu_times = Vec::with_capacity(steps);
+    let mut times = Vec::with_capacity(reserved);
+    let mut cpu_times = Vec::with_capacity(reserved);
     let mut se_pos_all = 0.0;
     // Per step: was the reference feasible, and the squared position and angle errors.
-    let mut tracking: Vec<(bool, f64, f64)> = Vec::with_capacity(steps);
+    let mut tracking: Vec<(bool, f64, f64)> = Vec::with_capacity(reserved);
     let sub = options.checks_per_step.max(1);
     for step in 0..steps {
         if options

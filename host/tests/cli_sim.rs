@@ -83,6 +83,37 @@ fn sim_rejects_bad_arguments_with_a_message() {
         vec!["sim", "--ur-version", "9.9"],
         vec!["sim", "--ur-version", "five"],
         vec!["sim", "--arm", "elsewhere"],
+        // A day at most, one control step at least (a huge one crashed allocating).
+        vec!["sim", "--arm", "in-process", "--duration", "1e9"],
+        vec!["sim", "--arm", "in-process", "--duration", "0.04"],
+        // Options of another mode are not ignored.
+        vec![
+            "sim",
+            "--arm",
+            "in-process",
+            "--duration",
+            "1",
+            "--scale",
+            "2",
+        ],
+        vec![
+            "sim",
+            "--arm",
+            "in-process",
+            "--duration",
+            "1",
+            "--shoulder",
+            "0,0,1",
+        ],
+        vec![
+            "sim",
+            "--arm",
+            "in-process",
+            "--duration",
+            "1",
+            "--ur-version",
+            "3.2",
+        ],
     ] {
         let out = teleop(&args);
         assert!(!out.status.success(), "{args:?} should fail");
@@ -170,4 +201,127 @@ fn sim_without_feasible_reference_reports_no_feasible_rmse() {
     assert!(summary["tracking_rmse_rot_deg"].is_null());
     assert!(summary["tracking_rmse_pos_all_m"].as_f64().unwrap() > 0.1);
     let _ = std::fs::remove_dir_all(&dir);
+}
+
+/// Scenario files that would crash, hang or silently fail a run are refused up front with
+/// the line at fault: timestamps instead of times from the start (an allocation of the
+/// whole epoch), positions of 10³⁰⁰ m (plots that never finish), a quaternion that is not
+/// one, a file of zero length. A byte-order mark and `#` comments are fine.
+#[test]
+fn sim_refuses_scenario_files_it_cannot_run() {
+    let dir = std::env::temp_dir().join(format!("teleop-sim-csv-{}", std::process::id()));
+    std::fs::create_dir_all(&dir).unwrap();
+    let header = "t,px,py,pz,qw,qx,qy,qz\n";
+    let cases = [
+        (
+            "epoch",
+            "1700000000.00,0.4,0.1,0.3,1,0,0,0\n1700000000.01,0.4,0.1,0.3,1,0,0,0\n",
+            "2:",
+            "first time",
+        ),
+        (
+            "far",
+            "0,1e300,0.1,0.3,1,0,0,0\n1,-1e300,0.1,0.3,1,0,0,0\n",
+            "2:",
+            "beyond 100 m",
+        ),
+        (
+            "quat",
+            "0,0.4,0.1,0.3,1,0,0,0\n1,0.4,0.1,0.3,0,0,0,0.6\n",
+            "3:",
+            "unit quaternion",
+        ),
+        ("empty_span", "0,0.4,0.1,0.3,1,0,0,0\n", "", "lasts 0 s"),
+    ];
+    for (name, rows, line, message) in cases {
+        let path = dir.join(format!("{name}.csv"));
+        std::fs::write(&path, format!("{header}{rows}")).unwrap();
+        let out = teleop(&[
+            "sim",
+            "--arm",
+            "in-process",
+            "--quiet",
+            "--scenario",
+            path.to_str().unwrap(),
+            "--out",
+            dir.join("out").to_str().unwrap(),
+        ]);
+        let err = String::from_utf8_lossy(&out.stderr);
+        assert!(!out.status.success(), "{name}: should fail");
+        assert!(
+            err.contains(&format!("{name}.csv:{line}")) || line.is_empty(),
+            "{name}: {err}"
+        );
+        assert!(
+            err.contains(message) && !err.contains("panicked"),
+            "{name}: {err}"
+        );
+    }
+    let fine = dir.join("fine.csv");
+    std::fs::write(
+        &fine,
+        format!("\u{feff}{header}# a comment\n0,0.4,0.1,0.3,1,0,0,0\n1,0.4,0.1,0.3,1,0,0,0\n"),
+    )
+    .unwrap();
+    let out = teleop(&[
+        "sim",
+        "--arm",
+        "in-process",
+        "--quiet",
+        "--scenario",
+        fine.to_str().unwrap(),
+        "--out",
+        dir.join("out").to_str().unwrap(),
+    ]);
+    common::assert_success(&out);
+    let _ = std::fs::remove_dir_all(&dir);
+}
+
+/// A QP export that cannot be written fails the command, but only after the summary, the
+/// log and the plots of the run are written; an output folder that cannot be written is
+/// found before the run.
+#[test]
+fn sim_keeps_its_results_when_the_qp_export_fails() {
+    let dir = std::env::temp_dir().join(format!("teleop-sim-full-{}", std::process::id()));
+    let _ = std::fs::remove_dir_all(&dir);
+    let out = teleop(&[
+        "sim",
+        "--arm",
+        "in-process",
+        "--quiet",
+        "--duration",
+        "1",
+        "--out",
+        dir.to_str().unwrap(),
+        "--export-qps",
+        "/dev/full",
+    ]);
+    assert!(!out.status.success());
+    let err = String::from_utf8_lossy(&out.stderr);
+    assert!(
+        err.contains("--export-qps") && !err.contains("panicked"),
+        "{err}"
+    );
+    let summary: serde_json::Value =
+        serde_json::from_str(&std::fs::read_to_string(dir.join("summary.json")).unwrap()).unwrap();
+    assert_eq!(summary["steps"], 10);
+    assert_eq!(
+        std::fs::read_to_string(dir.join("log.csv"))
+            .unwrap()
+            .lines()
+            .count(),
+        11
+    );
+    assert!(dir.join("fig4_obstacles.svg").exists());
+    let _ = std::fs::remove_dir_all(&dir);
+
+    let t0 = std::time::Instant::now();
+    let out = teleop(&["sim", "--quiet", "--out", "/proc/self"]);
+    assert!(!out.status.success());
+    let err = String::from_utf8_lossy(&out.stderr);
+    assert!(err.contains("cannot write into /proc/self"), "{err}");
+    assert!(
+        t0.elapsed() < std::time::Duration::from_secs(10),
+        "refused before the run"
+    );
 }

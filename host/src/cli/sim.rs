@@ -29,20 +29,22 @@ pub struct SimArgs {
     /// its orientation is taken relative to the first frame.
     #[arg(long, value_name = "FILE.csv", conflicts_with = "scenario")]
     pub mocap: Option<PathBuf>,
-    /// Scale from the operator's arm to the robot (mocap only).
-    #[arg(long, default_value_t = 1.7)]
-    pub scale: f64,
+    /// Scale from the operator's arm to the robot (--mocap only; default 1.7).
+    #[arg(long, value_name = "S")]
+    pub scale: Option<f64>,
     /// Operator's shoulder in the robot base frame, `x,y,z` (m; mocap only). Default: the
     /// paper's, the robot's shoulder raised by half of link 2.
     #[arg(long, value_name = "x,y,z", allow_hyphen_values = true)]
     pub shoulder: Option<String>,
-    /// Simulated time (s). Default: the scenario's length (two cycles for `paper`).
+    /// Simulated time (s), from one control step (0.1) to a day (86400). Default: the
+    /// scenario's length (two cycles for `paper`).
     #[arg(long, value_name = "S")]
     pub duration: Option<f64>,
-    /// Output folder (created if missing).
+    /// Output folder (created if missing; checked to be writable before the run).
     #[arg(long, default_value = "out/sim", value_name = "DIR")]
     pub out: PathBuf,
-    /// Also write every QP the SQP solves, in the `teleop qp` format, to FILE.
+    /// Also write every QP the SQP solves, in the `teleop qp` format, to FILE (should that
+    /// fail, the summary, log and plots are still written, and the exit status is an error).
     #[arg(long, value_name = "FILE")]
     pub export_qps: Option<PathBuf>,
     /// Where the simulated UR5 runs: `emulator` (a UR emulator on loopback, driven through
@@ -50,10 +52,11 @@ pub struct SimArgs {
     /// deterministic and faster than real time).
     #[arg(long, value_enum, default_value_t = ArmChoice::Emulator)]
     pub arm: ArmChoice,
-    /// Controller software version the emulator reports (`--arm emulator`): 1.8 (CB2), 3.2
-    /// (CB3, real-time interface at 125 Hz) or 5.9 (e-Series, RTDE at 500 Hz).
-    #[arg(long, default_value = "5.9", value_name = "VERSION")]
-    pub ur_version: String,
+    /// Controller software version the emulator reports (`--arm emulator` only): 1.8 (CB2),
+    /// 3.2 (CB3, real-time interface at 125 Hz) or 5.9 (e-Series, RTDE at 500 Hz; the
+    /// default).
+    #[arg(long, value_name = "VERSION")]
+    pub ur_version: Option<String>,
     /// No progress bar.
     #[arg(long)]
     pub quiet: bool,
@@ -70,18 +73,25 @@ pub enum ArmChoice {
 
 /// The simulated arm the arguments ask for.
 fn sim_arm(args: &SimArgs) -> Result<SimArm> {
-    match args.arm {
-        ArmChoice::InProcess => Ok(SimArm::InProcess),
-        ArmChoice::Emulator => Ok(SimArm::Emulator(crate::emulator::emulated_version(
-            &args.ur_version,
+    match (args.arm, &args.ur_version) {
+        (ArmChoice::InProcess, None) => Ok(SimArm::InProcess),
+        (ArmChoice::InProcess, Some(_)) => {
+            bail!("--ur-version is the emulator's: it needs --arm emulator")
+        }
+        (ArmChoice::Emulator, version) => Ok(SimArm::Emulator(crate::emulator::emulated_version(
+            version.as_deref().unwrap_or("5.9"),
         )?)),
     }
 }
 
+/// Longest `--duration` (s): a day of simulated time.
+const MAX_DURATION_S: f64 = 86_400.0;
+
 /// The scenario the arguments ask for.
 pub fn load_scenario(args: &SimArgs) -> Result<Box<dyn Scenario>> {
     if let Some(path) = &args.mocap {
-        if !(args.scale.is_finite() && args.scale > 0.0) {
+        let scale = args.scale.unwrap_or(1.7);
+        if !(scale.is_finite() && scale > 0.0) {
             bail!("--scale must be a positive number");
         }
         let shoulder = match &args.shoulder {
@@ -92,10 +102,13 @@ pub fn load_scenario(args: &SimArgs) -> Result<Box<dyn Scenario>> {
         };
         let clip = SampledScenario::from_csv(path)?;
         return Ok(Box::new(clip.mapped_from_shoulder(
-            args.scale,
+            scale,
             shoulder,
             &start_pose().orientation,
         )));
+    }
+    if args.scale.is_some() || args.shoulder.is_some() {
+        bail!("--scale and --shoulder map a recorded motion: they need --mocap");
     }
     match args.scenario.as_str() {
         "paper" => Ok(Box::new(PaperScenario::new())),
@@ -114,18 +127,32 @@ pub fn default_shoulder() -> Vec3 {
 /// Runs `teleop sim`.
 pub fn run_cli(args: &SimArgs) -> Result<()> {
     let scenario = load_scenario(args)?;
-    let duration = args.duration.unwrap_or_else(|| scenario.duration());
-    if !(duration.is_finite() && duration > 0.0) {
-        bail!("--duration must be a positive number of seconds");
-    }
-    let mut options = SimOptions {
-        duration,
-        ..Default::default()
+    let mut options = SimOptions::default();
+    let ts = options.mpc.ts;
+    let duration = match args.duration {
+        Some(d) if d.is_finite() && (ts..=MAX_DURATION_S).contains(&d) => d,
+        Some(_) => bail!(
+            "--duration must be a number of seconds from one control step ({ts}) to a day \
+             ({MAX_DURATION_S})"
+        ),
+        None => {
+            let d = scenario.duration();
+            if !(d.is_finite() && (ts..=MAX_DURATION_S).contains(&d)) {
+                bail!(
+                    "scenario {} lasts {d} s (its last time): give --duration, from {ts} to \
+                     {MAX_DURATION_S} s",
+                    scenario.name()
+                );
+            }
+            d
+        }
     };
+    options.duration = duration;
     options.arm = sim_arm(args)?;
-    options.checks_per_step = options.arm.checks_per_step(options.mpc.ts);
+    options.checks_per_step = options.arm.checks_per_step(ts);
     std::fs::create_dir_all(&args.out)
         .with_context(|| format!("cannot create {}", args.out.display()))?;
+    check_writable(&args.out)?;
     // Ctrl-C ends the run early, and what was simulated is still written.
     let stop = Arc::new(AtomicBool::new(false));
     {
@@ -187,13 +214,12 @@ pub fn run_cli(args: &SimArgs) -> Result<()> {
         &mut on_qp,
     )?;
     bar.finish_and_clear();
-    if let Some(e) = export_error {
-        return Err(e).context("writing --export-qps");
-    }
-    if let Some(mut w) = export {
-        w.flush().context("writing --export-qps")?;
-        log::info!("wrote {qp_count} QPs");
-    }
+    // The QP export's failure is reported after the results are written.
+    let export_result = match (export_error, export) {
+        (Some(e), _) => Err(e),
+        (None, Some(mut w)) => w.flush().map(|()| log::info!("wrote {qp_count} QPs")),
+        (None, None) => Ok(()),
+    };
     let summary_path = args.out.join("summary.json");
     std::fs::write(
         &summary_path,
@@ -231,7 +257,33 @@ pub fn run_cli(args: &SimArgs) -> Result<()> {
             s.steps
         );
     }
+    if s.failed_steps > 0 {
+        let _ = writeln!(
+            out,
+            "{} of {} control steps failed (their status is in log.csv)",
+            s.failed_steps, s.steps
+        );
+    }
     let _ = writeln!(out, "wrote {}", args.out.display());
+    if let Some(path) = &args.export_qps {
+        export_result.with_context(|| {
+            format!(
+                "writing --export-qps {} (the summary, log and plots are written)",
+                path.display()
+            )
+        })?;
+    }
+    if s.steps > 0 && s.failed_steps == s.steps {
+        bail!("every control step failed: the reference or the state is not usable");
+    }
+    Ok(())
+}
+
+/// Fails unless a file can be created in `dir` (found out before a long run, not after).
+fn check_writable(dir: &Path) -> Result<()> {
+    let probe = dir.join(".teleop-sim-write-check");
+    std::fs::write(&probe, b"").with_context(|| format!("cannot write into {}", dir.display()))?;
+    let _ = std::fs::remove_file(&probe);
     Ok(())
 }
 

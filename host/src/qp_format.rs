@@ -59,7 +59,8 @@ impl QpRecord {
         // The solver reads H's lower triangle: give it the symmetric part.
         for i in 0..n {
             for j in 0..n {
-                p.h[i][j] = 0.5 * (self.h[i * n + j] + self.h[j * n + i]);
+                // Halved first: the sum of two entries near f64::MAX would overflow.
+                p.h[i][j] = 0.5 * self.h[i * n + j] + 0.5 * self.h[j * n + i];
             }
         }
         p.g[..n].copy_from_slice(&self.g);
@@ -162,11 +163,20 @@ pub fn read_file(path: &Path) -> Result<Vec<QpRecord>> {
     read_all(std::io::BufReader::new(file)).with_context(|| format!("in {}", path.display()))
 }
 
+/// Largest `n` or `m` a line may declare: far beyond any solver's capacity, small enough that
+/// the absent bounds it implies can be stored (a line declaring 10¹⁵ rows crashed the
+/// reader allocating them).
+const MAX_DIMENSION: u64 = 1 << 20;
+
 fn dim(o: &Map<String, Value>, key: &str) -> Result<usize> {
     let v = o.get(key).ok_or_else(|| anyhow!("field `{key}` missing"))?;
-    v.as_u64()
-        .map(|d| d as usize)
-        .ok_or_else(|| anyhow!("field `{key}` must be a non-negative integer, got {v}"))
+    let d = v
+        .as_u64()
+        .ok_or_else(|| anyhow!("field `{key}` must be a non-negative integer, got {v}"))?;
+    if d > MAX_DIMENSION {
+        bail!("field `{key}` is {d}, beyond the {MAX_DIMENSION} any QP here can have");
+    }
+    Ok(d as usize)
 }
 
 fn number(v: &Value, key: &str, idx: usize) -> Result<f64> {

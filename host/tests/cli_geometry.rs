@@ -6,6 +6,10 @@ use std::io::Write;
 use std::process::{Command, Output, Stdio};
 
 fn teleop(args: &[&str], stdin: &str) -> Output {
+    teleop_bytes(args, stdin.as_bytes())
+}
+
+fn teleop_bytes(args: &[&str], stdin: &[u8]) -> Output {
     let mut child = Command::new(env!("CARGO_BIN_EXE_teleop"))
         .args(args)
         .stdin(Stdio::piped())
@@ -13,12 +17,7 @@ fn teleop(args: &[&str], stdin: &str) -> Output {
         .stderr(Stdio::piped())
         .spawn()
         .expect("teleop runs");
-    child
-        .stdin
-        .take()
-        .unwrap()
-        .write_all(stdin.as_bytes())
-        .unwrap();
+    child.stdin.take().unwrap().write_all(stdin).unwrap();
     child.wait_with_output().unwrap()
 }
 
@@ -69,6 +68,20 @@ fn kin_reports_bad_lines_and_keeps_the_good_ones() {
         "{err}"
     );
     assert!(err.contains("line 3"), "{err}");
+}
+
+/// A line that is not UTF-8 is one bad line: the lines after it are still answered.
+#[test]
+fn kin_skips_a_line_that_is_not_text() {
+    let out = teleop_bytes(&["kin"], b"0 0 0 0 0 0\n\xff\xfe\n1 2 3 4 5 6\r\n");
+    assert!(!out.status.success());
+    assert_eq!(
+        common::json_lines(&out).len(),
+        2,
+        "the third line is answered"
+    );
+    let err = String::from_utf8_lossy(&out.stderr);
+    assert!(err.contains("line 2") && err.contains("UTF-8"), "{err}");
 }
 
 #[test]
@@ -140,5 +153,22 @@ fn ellipsoid_rejects_bad_arguments() {
         let out = teleop(&args, "");
         assert!(!out.status.success(), "{args:?} should fail");
         assert!(!String::from_utf8_lossy(&out.stderr).contains("panicked"));
+    }
+    // Each error names what is wrong: a negative radius given as its own argument is read
+    // as a number, and a negative half-extent is not called a radius.
+    for (args, message) in [
+        (
+            vec!["ellipsoid", "--box", "0,0,0,1,1,1", "--radius", "-0.1"],
+            "radius is negative",
+        ),
+        (
+            vec!["ellipsoid", "--box", "0,0,0,-1,1,1", "--radius", "0.5"],
+            "half-extent is negative",
+        ),
+    ] {
+        let out = teleop(&args, "");
+        assert!(!out.status.success(), "{args:?} should fail");
+        let err = String::from_utf8_lossy(&out.stderr);
+        assert!(err.contains(message), "{args:?}: {err}");
     }
 }

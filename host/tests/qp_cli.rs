@@ -75,3 +75,35 @@ fn bad_lines_are_named_in_the_error() {
     assert!(String::from_utf8_lossy(&out.stderr).contains("cannot open"));
     std::fs::remove_file(path).ok();
 }
+
+/// Dimensions a line cannot mean are refused before anything is allocated (10¹⁵ rows
+/// aborted the reader); entries near f64::MAX are symmetrized without overflowing; a
+/// repeat count of 0 is refused.
+#[test]
+fn extreme_lines_are_answered_or_refused_with_a_message() {
+    let path = write_temp(
+        "extreme.jsonl",
+        "{\"n\":1,\"m\":0,\"H\":[1e308],\"g\":[1]}\n{\"n\":0,\"m\":1000000000000000,\"H\":[],\"g\":[]}\n",
+    );
+    let out = teleop().arg("qp").arg(&path).output().unwrap();
+    assert!(!out.status.success());
+    let lines = common::json_lines(&out);
+    assert_eq!(lines.len(), 1);
+    assert_eq!(lines[0]["status"], "optimal");
+    assert_eq!(lines[0]["x"][0].as_f64().unwrap(), -1e-308);
+    let err = String::from_utf8_lossy(&out.stderr);
+    assert!(err.contains("line 2") && err.contains("`m`"), "{err}");
+    assert!(
+        !err.contains("panicked") && out.status.code() == Some(1),
+        "{err}"
+    );
+    let out = teleop()
+        .arg("qp")
+        .arg(&path)
+        .args(["--repeat", "0"])
+        .output()
+        .unwrap();
+    assert!(!out.status.success());
+    assert!(String::from_utf8_lossy(&out.stderr).contains("--repeat"));
+    std::fs::remove_file(path).ok();
+}

@@ -218,3 +218,33 @@ fn a_nearly_dependent_warm_start_stays_within_n_active_constraints() {
         );
     });
 }
+
+/// Warm-started from another problem's working set, QPCBOEI2 ended `infeasible` (after 224
+/// changes) although it is feasible: the warm verdict is confirmed from a cold start, which
+/// finds the published optimum.
+#[test]
+fn an_infeasibility_found_from_a_foreign_warm_start_is_confirmed_cold() {
+    let recs = read_file(&data("maros_meszaros_small.jsonl")).unwrap();
+    let find = |name: &str| {
+        recs.iter()
+            .find(|r| r.name.as_deref() == Some(name))
+            .unwrap_or_else(|| panic!("{name} is in the file"))
+            .clone()
+    };
+    let (blend, boei2) = (find("QPCBLEND"), find("QPCBOEI2"));
+    let reference = boei2.ref_obj.unwrap();
+    with_large_stack(move || {
+        let mut solver = boxed_solver();
+        let settings = Settings::default();
+        let first = solve_record(&mut *solver, &blend, &settings, None, 1);
+        assert_eq!(first.status, "optimal");
+        let ws: HostWorkingSet = solver.working_set().clone();
+        let o = solve_record(&mut *solver, &boei2, &settings, Some(&ws), 1);
+        assert_eq!(o.status, "optimal", "after {} iterations", o.iterations);
+        assert!(
+            relative(o.objective, reference) <= 1e-6,
+            "{} vs {reference}",
+            o.objective
+        );
+    });
+}

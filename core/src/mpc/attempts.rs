@@ -56,6 +56,10 @@ impl Mpc {
             settings.max_iterations = cap
                 .saturating_sub(iterations)
                 .min(budget.saturating_sub(work) / halves);
+            // An attempt without every slack answers infeasibility with more slacks, whose
+            // optimum is its own whenever it is feasible: a cold re-solve to confirm the
+            // verdict would only cost time.
+            settings.confirm_infeasibility &= slacks == all;
             self.lay_out_slacks(slacks);
             // Every slack starts at its bound (entries already present are skipped): free,
             // it would start at −L1/L2, far below it.

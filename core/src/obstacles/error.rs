@@ -9,6 +9,8 @@ pub enum GeometryError {
     ZeroNormal,
     /// A radius (sphere or inflation) is negative.
     NegativeRadius,
+    /// A box's half-extent is negative.
+    NegativeExtent,
     /// An ellipsoid's shape matrix M is not symmetric.
     NotSymmetric,
     /// An ellipsoid's shape matrix M is not positive definite.
@@ -30,6 +32,7 @@ impl core::fmt::Display for GeometryError {
             GeometryError::NonFinite => "a number in the obstacle geometry is not finite",
             GeometryError::ZeroNormal => "a half-space normal has zero length",
             GeometryError::NegativeRadius => "a radius is negative",
+            GeometryError::NegativeExtent => "a box half-extent is negative",
             GeometryError::NotSymmetric => "the ellipsoid matrix M is not symmetric",
             GeometryError::NotPositiveDefinite => "the ellipsoid matrix M is not positive definite",
             GeometryError::EmptyVertexSet => "the vertex set is empty",

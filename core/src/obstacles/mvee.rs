@@ -216,7 +216,7 @@ pub fn inflated_box_ellipsoid(
         return Err(GeometryError::NonFinite);
     }
     if half_extents.iter().any(|h| *h < 0.0) {
-        return Err(GeometryError::NegativeRadius);
+        return Err(GeometryError::NegativeExtent);
     }
     inflated_ellipsoid(&box_vertices(center, half_extents), radius)
 }

@@ -16,6 +16,12 @@ pub struct Settings {
     /// Multipliers of a warm-start working set more negative than
     /// `−dual_tolerance · (1 + largest |multiplier|)` are dropped before iterating.
     pub dual_tolerance: f64,
+    /// A warm-started solve that finds the problem infeasible solves it again from a cold
+    /// start before saying so, within the same iteration cap: a working set from another
+    /// problem can steer an ill-conditioned one into a false verdict (seen on the
+    /// Maros–Meszaros QPCBOEI2 warm-started from QPCBLEND). Off, the warm verdict stands: for
+    /// a caller that falls back to a relaxed problem on infeasibility anyway.
+    pub confirm_infeasibility: bool,
 }
 
 impl Settings {
@@ -25,6 +31,7 @@ impl Settings {
         primal_tolerance: 1e-10,
         dependency_tolerance: 1e-11,
         dual_tolerance: 1e-12,
+        confirm_infeasibility: true,
     };
 }
 

@@ -250,7 +250,8 @@ impl<const N: usize, const M: usize> QpSolver<N, M> {
 
     /// Solves the problem in storage. `warm` is a working set to start from (typically the
     /// previous solve's); entries that do not fit this problem (out of range, absent bound,
-    /// linearly dependent) are skipped, so any set is safe to pass.
+    /// linearly dependent) are skipped, so any set is safe to pass (an infeasibility found
+    /// from it is confirmed from a cold start, see [`Settings::confirm_infeasibility`]).
     pub fn solve(&mut self, settings: &Settings, warm: Option<&WorkingSet<N>>) -> Status {
         self.solve_with_rows(settings, warm, &mut DenseRows)
     }
@@ -265,6 +266,11 @@ impl<const N: usize, const M: usize> QpSolver<N, M> {
     ) -> Status {
         self.iterations = 0;
         self.status = self.run(settings, warm, rows);
+        let warm_started = warm.is_some_and(|ws| !ws.is_empty());
+        if self.status == Status::Infeasible && warm_started && settings.confirm_infeasibility {
+            // Counted on from the warm attempt's changes: the cap bounds both.
+            self.status = self.run(settings, None, rows);
+        }
         self.extract();
         self.status
     }

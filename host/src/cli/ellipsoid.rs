@@ -30,7 +30,12 @@ pub struct EllipsoidArgs {
     #[arg(long, value_name = "FILE")]
     pub vertices: Option<PathBuf>,
     /// Sphere radius of the test point the ellipsoid is for (m); 0 encloses the object itself.
-    #[arg(long, default_value_t = 0.0, value_name = "R")]
+    #[arg(
+        long,
+        default_value_t = 0.0,
+        value_name = "R",
+        allow_negative_numbers = true
+    )]
     pub radius: f64,
 }
 

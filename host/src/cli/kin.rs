@@ -30,8 +30,14 @@ pub struct KinArgs {
 pub fn run(args: &KinArgs, input: impl BufRead, mut output: impl Write) -> Result<()> {
     let arm = args.robot.arm();
     let mut bad_lines = 0usize;
-    for (index, line) in input.lines().enumerate() {
-        let line = line?;
+    for (index, bytes) in input.split(b'\n').enumerate() {
+        let bytes = bytes?;
+        // A line that is not UTF-8 is a bad line like any other, not the end of the input.
+        let Ok(line) = String::from_utf8(bytes) else {
+            log::error!("line {}: not UTF-8 text", index + 1);
+            bad_lines += 1;
+            continue;
+        };
         if is_blank_or_comment(&line) {
             continue;
         }

@@ -23,7 +23,8 @@ pub struct QpArgs {
     pub warm: bool,
     /// Solve each QP R times and report the minimum solve time (each repeat redoes the
     /// whole solve, factorization of the new H included, from the same start).
-    #[arg(long, default_value_t = 1, value_name = "R")]
+    #[arg(long, default_value_t = 1, value_name = "R",
+          value_parser = clap::builder::RangedU64ValueParser::<usize>::new().range(1..))]
     pub repeat: usize,
     /// Hard cap on working-set changes per QP.
     #[arg(long, default_value_t = Settings::DEFAULT.max_iterations)]

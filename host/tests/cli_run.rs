@@ -18,8 +18,10 @@ use teleop_tracker::wire::{self, Frame, HandPose, Status};
 
 /// Writes tracker frames at 100 Hz into the pty's master until `stop`: the hand, in the
 /// shoulder frame of the default mapping, at the start pose, swaying ±8 cm sideways with
-/// a 2 s period (slow enough for the MPC to track well inside its limits).
-fn feed_tracker(mut master: TTYPort, stop: Arc<AtomicBool>) {
+/// a 2 s period (slow enough for the MPC to track well inside its limits). For the first
+/// `uncalibrated` seconds the frames are those of a tracker still to be calibrated: no
+/// CALIBRATED bit, and the identity pose (the hand at the shoulder).
+fn feed_tracker(mut master: TTYPort, stop: Arc<AtomicBool>, uncalibrated: f64) {
     let mapping = MappingSection::default();
     let start = start_pose().position;
     let mut seq = 0u32;
@@ -31,12 +33,17 @@ fn feed_tracker(mut master: TTYPort, stop: Arc<AtomicBool>) {
             start[1] - mapping.shoulder[1] + 0.08 * (std::f64::consts::TAU * t / 2.0).sin(),
             start[2] - mapping.shoulder[2],
         ];
+        let calibrated = t >= uncalibrated;
         let frame = Frame {
             seq,
             timestamp_us: (t * 1e6) as u32,
-            status: Status(Status::CALIBRATED),
+            status: Status(if calibrated { Status::CALIBRATED } else { 0 }),
             hand: HandPose {
-                position: p.map(|v| (v / mapping.scale) as f32),
+                position: if calibrated {
+                    p.map(|v| (v / mapping.scale) as f32)
+                } else {
+                    [0.0; 3]
+                },
                 orientation: [1.0, 0.0, 0.0, 0.0],
             },
             elbow_rad: Some(0.5),
@@ -59,6 +66,11 @@ struct Rig {
 
 /// Starts the emulator at `offset`, the tracker feed, and `teleop run` with `extra` flags.
 fn start(offset: u16, extra: &[&str]) -> Rig {
+    start_with_feed(offset, extra, 0.0)
+}
+
+/// [`start`], the tracker uncalibrated for its first `uncalibrated` seconds.
+fn start_with_feed(offset: u16, extra: &[&str], uncalibrated: f64) -> Rig {
     let emulator = Emulator::start(EmulatorConfig {
         version: ControllerVersion::new(5, 9),
         port_offset: offset,
@@ -73,7 +85,7 @@ fn start(offset: u16, extra: &[&str]) -> Rig {
     let stop_feed = Arc::new(AtomicBool::new(false));
     let feeder = {
         let stop = stop_feed.clone();
-        std::thread::spawn(move || feed_tracker(master, stop))
+        std::thread::spawn(move || feed_tracker(master, stop, uncalibrated))
     };
     let log = std::env::temp_dir().join(format!("teleop-run-{}-{offset}.csv", std::process::id()));
     let _ = std::fs::remove_file(&log);
@@ -182,6 +194,35 @@ fn run_follows_the_tracker_logs_the_session_and_stops_on_sigint() {
     assert!(log.contains("tracking"), "the log shows the tracking phase");
     assert!(log.contains("stop requested"), "the log records the stop");
     assert!(stderr.contains("controlled stop"), "{stderr}");
+}
+
+/// Before its calibration the tracker sends the identity pose, the hand at the shoulder,
+/// which the arm followed at full speed into its own base column: such frames are not
+/// followed (the arm stays at rest), and tracking starts with the first calibrated one.
+#[test]
+fn run_does_not_follow_an_uncalibrated_tracker() {
+    let rig = start_with_feed(offset(2), &[], 2.5);
+    std::thread::sleep(Duration::from_secs(2));
+    let still = rig
+        .emulator
+        .with_world(|w| (w.plant.q() - start_joints()).amax());
+    std::thread::sleep(Duration::from_secs(3));
+    let moved = rig
+        .emulator
+        .with_world(|w| (w.plant.q() - start_joints()).amax());
+    let (status, stderr, log, emulator) = rig.interrupt();
+    emulator.shutdown();
+    assert!(status.success(), "exit {status:?}: {stderr}");
+    assert!(
+        still < 1e-9,
+        "moved {still} rad on uncalibrated frames; {stderr}"
+    );
+    assert!(stderr.contains("not calibrated"), "{stderr}");
+    assert!(
+        moved > 0.01 && moved < 0.5,
+        "follows the calibrated hand near the start pose: moved {moved} rad"
+    );
+    assert!(log.contains("tracking"));
 }
 
 #[test]

@@ -261,9 +261,12 @@ fn tracker_loss_then_resume<C: Controller, F: Forecaster>(mut r: Rig<C, F>, late
 }
 
 /// A dropped connection: the link comes back by itself (back-off), the loop waits for the
-/// operator with the arm at rest, and resumes within the limits once re-armed.
+/// operator with the arm at rest (an arm request from before the loss does not count), and
+/// resumes within the limits once re-armed.
 fn connection_drop_then_rearm<C: Controller, F: Forecaster>(mut r: Rig<C, F>) {
     r.arm_and_track();
+    // An Enter pressed while tracking must not re-arm after the loss.
+    r.op.arm.store(true, Ordering::SeqCst);
     r.emu.drop_connections();
     r.run(1.5);
     assert_eq!(r.lp.phase(), Phase::WaitingForArm, "{}", r.log.text());

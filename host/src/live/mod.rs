@@ -336,6 +336,8 @@ impl<C: Controller, P: PoseSource, F: Forecaster, R: RobotLink> LiveLoop<C, P, F
                 return true;
             }
             Err(e) => {
+                // An Enter pressed before or during the loss must not re-arm after it.
+                self.operator.arm.store(false, Ordering::SeqCst);
                 if self.phase != Phase::RobotLost {
                     self.stats.robot_losses += 1;
                     self.stop_arm();
@@ -368,6 +370,8 @@ impl<C: Controller, P: PoseSource, F: Forecaster, R: RobotLink> LiveLoop<C, P, F
             return true;
         }
         if matches!(self.phase, Phase::SafetyHold | Phase::RobotLost) {
+            // Only a press made from now on re-arms.
+            self.operator.arm.store(false, Ordering::SeqCst);
             self.set_phase(
                 Phase::WaitingForArm,
                 "robot normal again: waiting for the operator to re-arm",

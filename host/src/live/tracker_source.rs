@@ -107,6 +107,9 @@ pub struct TrackerPoseSource {
     calibration: Calibration,
     last_seq: Option<u32>,
     last: Option<(HandPose, Instant)>,
+    /// The first of the unusable frames (uncalibrated or faulted) seen since the last
+    /// usable one, if the newest frame is unusable.
+    unusable_since: Option<u32>,
 }
 
 impl TrackerPoseSource {
@@ -117,6 +120,7 @@ impl TrackerPoseSource {
             calibration,
             last_seq: None,
             last: None,
+            unusable_since: None,
         }
     }
 
@@ -127,9 +131,41 @@ impl TrackerPoseSource {
 }
 
 impl PoseSource for TrackerPoseSource {
+    /// Only frames of a calibrated tracker without a sensor fault count: before its
+    /// calibration the tracker sends an identity pose (the hand at the shoulder), and a
+    /// faulted frame repeats old values. Without a usable frame the pose ages, and the
+    /// loop's tracker watchdog stops the arm.
     fn latest(&mut self) -> Option<(HandPose, Instant)> {
         let tracked = self.link.latest()?;
-        if self.last_seq != Some(tracked.frame.seq) || self.last.is_none() {
+        let status = tracked.frame.status;
+        let usable = status.calibrated() && !status.sensor_fault();
+        let fresh = self.last_seq != Some(tracked.frame.seq);
+        if !usable {
+            if fresh && self.unusable_since.is_none() {
+                log::warn!(
+                    "tracker frame {} is {}: not followed until the tracker reports a calibrated, \
+                     fault-free pose",
+                    tracked.frame.seq,
+                    if status.calibrated() {
+                        "flagged with a sensor fault"
+                    } else {
+                        "not calibrated"
+                    }
+                );
+            }
+            if fresh {
+                self.unusable_since.get_or_insert(tracked.frame.seq);
+            }
+            self.last_seq = Some(tracked.frame.seq);
+            return self.last;
+        }
+        if fresh && self.unusable_since.take().is_some() {
+            log::info!(
+                "tracker frame {}: calibrated, fault-free poses again",
+                tracked.frame.seq
+            );
+        }
+        if fresh || self.last.is_none() {
             let h = tracked.frame.hand;
             let position = h.position.map(f64::from);
             let orientation = h.orientation.map(f64::from);

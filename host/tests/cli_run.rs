@@ -243,3 +243,60 @@ fn dry_run_computes_but_commands_nothing() {
     assert!(log.lines().count() > 10, "the dry run is logged: {stderr}");
     assert!(stderr.contains("dry run"), "{stderr}");
 }
+
+/// Arguments that crashed, hung or silently misbehaved are refused with the flag named,
+/// before the tracker or the robot is opened: a port offset that wraps past 65535 (it
+/// connected to a wrong port), a CPU beyond the machine's (an abort in the CPU set), and
+/// emulator faults and latencies that never fire or overflow.
+#[test]
+fn run_and_emulator_refuse_arguments_they_cannot_honour() {
+    for (args, flag) in [
+        (
+            vec![
+                "run",
+                "--robot",
+                "127.0.0.1",
+                "--tracker",
+                "/nonexistent",
+                "--port-offset",
+                "40000",
+            ],
+            "--port-offset",
+        ),
+        (
+            vec![
+                "run",
+                "--robot",
+                "127.0.0.1",
+                "--tracker",
+                "/nonexistent",
+                "--cpu",
+                "5000",
+            ],
+            "--cpu",
+        ),
+        (vec!["emulate-ur", "--latency-ms", "1e300"], "--latency-ms"),
+        (vec!["emulate-ur", "--duration", "nan"], "--duration"),
+        (vec!["emulate-ur", "--lag", "inf"], "--lag"),
+        (
+            vec!["emulate-ur", "--protective-stop-at=-1"],
+            "--protective-stop-at",
+        ),
+        (
+            vec!["emulate-ur", "--drop-connections-at", "nan"],
+            "--drop-connections-at",
+        ),
+    ] {
+        let out = Command::new(env!("CARGO_BIN_EXE_teleop"))
+            .args(&args)
+            .stdin(Stdio::null())
+            .output()
+            .expect("teleop runs");
+        let err = String::from_utf8_lossy(&out.stderr);
+        assert!(!out.status.success(), "{args:?} should fail");
+        assert!(
+            err.contains(flag) && !err.contains("panicked"),
+            "{args:?}: {err}"
+        );
+    }
+}

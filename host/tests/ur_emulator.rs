@@ -5,7 +5,7 @@ use std::io::{BufRead, BufReader, Write};
 use std::net::TcpStream;
 use std::time::{Duration, Instant};
 use teleop_core::types::Joints;
-use teleop_host::emulator::{Emulator, EmulatorConfig};
+use teleop_host::emulator::{Emulator, EmulatorConfig, Faults};
 use teleop_host::ur::client::{ClientConfig, ReconnectingClient, Transport, UrClient};
 use teleop_host::ur::{ControllerVersion, SafetyMode};
 
@@ -107,6 +107,25 @@ fn speedj_stream_that_stops_arriving_brings_the_arm_to_rest() {
     // No more commands: t = 0.1 s elapses, then stopj(4): rest after 0.1 + 0.5/4 s.
     std::thread::sleep(Duration::from_millis(400));
     assert!(wait_state(&c).qd.amax() < 1e-9);
+}
+
+/// A protective stop scheduled at t = 0 fires on the first tick (it never fired: the
+/// check wanted the tick before it to be earlier than 0).
+#[test]
+fn a_protective_stop_at_zero_fires() {
+    let e = Emulator::start(EmulatorConfig {
+        version: ControllerVersion::new(3, 2),
+        ephemeral: true,
+        faults: Faults {
+            protective_stop_at: Some(0.0),
+            ..Faults::default()
+        },
+        ..EmulatorConfig::default()
+    })
+    .expect("emulator starts");
+    let c = UrClient::connect(&client_config(&e)).unwrap();
+    std::thread::sleep(Duration::from_millis(200));
+    assert_eq!(wait_state(&c).safety_mode, SafetyMode::ProtectiveStop);
 }
 
 #[test]

@@ -57,6 +57,9 @@ pub struct EmulateUrArgs {
     pub log_every: Option<f64>,
 }
 
+/// Longest `--latency-ms` (and dashboard `emulate latency-ms`): a minute.
+pub const MAX_LATENCY_MS: f64 = 60_000.0;
+
 /// Runs the emulator until the duration elapses or the process is interrupted.
 pub fn run(args: EmulateUrArgs) -> anyhow::Result<()> {
     let version = crate::emulator::emulated_version(&args.version)?;
@@ -69,14 +72,26 @@ pub fn run(args: EmulateUrArgs) -> anyhow::Result<()> {
     if q.len() != 6 || !q.iter().all(|v| v.is_finite()) {
         bail!("--q0 must be six finite numbers, got {}", q.len());
     }
-    if !(args.latency_ms.is_finite() && args.latency_ms >= 0.0) {
-        bail!("--latency-ms must be a non-negative number");
+    if !(args.latency_ms.is_finite() && (0.0..=MAX_LATENCY_MS).contains(&args.latency_ms)) {
+        bail!("--latency-ms must be a number of milliseconds from 0 to {MAX_LATENCY_MS}");
     }
     if !(0.0..=1.0).contains(&args.loss) {
         bail!("--loss must be between 0 and 1");
     }
-    if !(args.lag > 0.0 && args.max_accel > 0.0) {
-        bail!("--lag and --max-accel must be positive");
+    let positive = |v: f64| v.is_finite() && v > 0.0;
+    if !(positive(args.lag) && positive(args.max_accel)) {
+        bail!("--lag and --max-accel must be positive numbers");
+    }
+    for (flag, at) in [
+        ("--protective-stop-at", args.protective_stop_at),
+        ("--drop-connections-at", args.drop_connections_at),
+    ] {
+        if at.is_some_and(|t| !(t.is_finite() && t >= 0.0)) {
+            bail!("{flag} must be a time in seconds from the start (0 or more)");
+        }
+    }
+    if args.duration.is_some_and(|d| !(d.is_finite() && d > 0.0)) {
+        bail!("--duration must be a positive number of seconds");
     }
     let config = EmulatorConfig {
         version,

@@ -14,7 +14,7 @@ use crate::live::{
 };
 use crate::tracker::TrackerLink;
 use crate::ur::client::{ClientConfig, ReconnectingClient};
-use anyhow::Context;
+use anyhow::{bail, Context};
 use clap::Args;
 use std::path::PathBuf;
 use std::sync::atomic::Ordering;
@@ -67,12 +67,36 @@ pub fn load_config(args: &RunArgs) -> anyhow::Result<LiveConfig> {
 /// Runs `teleop run`: the MPC of the configuration, the tracker on its serial port with
 /// the configured calibration, the straight-line hand forecast, until Ctrl-C.
 pub fn run(args: &RunArgs) -> anyhow::Result<()> {
+    // Arguments first, before the tracker and the robot are opened.
+    check_cpu(args.cpu)?;
+    robot_ports(args.port_offset)?;
     let config = load_config(args)?;
     let mpc = crate::live::mpc_config::mpc_config(&config)?;
     let controller = MpcController::new(mpc).map_err(|e| anyhow::anyhow!("config: {e}"))?;
     let link = TrackerLink::open(&args.tracker, args.tracker_baud)?;
     let source = TrackerPoseSource::new(link, Calibration::new(&config.mapping));
     run_with(args, config, controller, source, LinearForecaster::new())?;
+    Ok(())
+}
+
+/// The robot's secondary, real-time and RTDE ports moved by `offset`.
+fn robot_ports(offset: u16) -> anyhow::Result<[u16; 3]> {
+    use crate::ur::ports::{REALTIME, RTDE, SECONDARY};
+    let port = |base: u16| {
+        base.checked_add(offset)
+            .with_context(|| format!("--port-offset {offset} puts port {base} beyond 65535"))
+    };
+    Ok([port(SECONDARY)?, port(REALTIME)?, port(RTDE)?])
+}
+
+/// Fails unless `cpu` (`--cpu`) is one of this machine's CPUs.
+fn check_cpu(cpu: Option<usize>) -> anyhow::Result<()> {
+    if let Some(c) = cpu {
+        let cpus = std::thread::available_parallelism().map_or(1, |n| n.get());
+        if c >= cpus {
+            bail!("--cpu {c}: this machine has CPUs 0 to {}", cpus - 1);
+        }
+    }
     Ok(())
 }
 
@@ -126,11 +150,12 @@ where
             }
         });
     }
-    let off = args.port_offset;
+    check_cpu(args.cpu)?;
+    let [secondary_port, realtime_port, rtde_port] = robot_ports(args.port_offset)?;
     let client = ReconnectingClient::new(ClientConfig {
-        secondary_port: crate::ur::ports::SECONDARY + off,
-        realtime_port: crate::ur::ports::REALTIME + off,
-        rtde_port: crate::ur::ports::RTDE + off,
+        secondary_port,
+        realtime_port,
+        rtde_port,
         stale_after: Duration::from_secs_f64(config.watchdog.robot_stale),
         ..ClientConfig::new(args.robot.clone())
     });

@@ -437,6 +437,7 @@ fn physics(shared: Arc<Shared>) {
     let mut last = Instant::now();
     let mut next = last + step;
     let mut dropped = false;
+    let mut protective_stop_fired = false;
     while !shared.stop.load(Ordering::SeqCst) {
         let now = Instant::now();
         if now < next {
@@ -456,7 +457,9 @@ fn physics(shared: Arc<Shared>) {
         let t = w.time;
         let f = &shared.config.faults;
         if let Some(ps) = f.protective_stop_at {
-            if t >= ps && t - dt < ps {
+            // Once, on the first tick at or after `ps` (at 0: the first tick).
+            if t >= ps && !protective_stop_fired {
+                protective_stop_fired = true;
                 w.trigger_protective_stop();
             }
         }

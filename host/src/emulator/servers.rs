@@ -543,7 +543,7 @@ fn dashboard_reply(conn: &Conn, line: &str) -> String {
                 "emulator: dropping connections".into()
             }
             (Some("emulate"), Some("latency-ms"), Some(v)) => match v.parse::<f64>() {
-                Ok(ms) if ms.is_finite() && ms >= 0.0 => {
+                Ok(ms) if (0.0..=crate::cli::emulate_ur::MAX_LATENCY_MS).contains(&ms) => {
                     world.latency = Duration::from_secs_f64(ms / 1000.0);
                     format!("emulator: latency {ms} ms")
                 }

@@ -48,7 +48,8 @@ pub struct ControlSection {
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 #[serde(default, deny_unknown_fields)]
 pub struct LimitsSection {
-    /// |θ̈ᵢ| bound (rad/s²), also the deceleration of every stop.
+    /// |θ̈ᵢ| bound (rad/s²), also the deceleration of every stop; at least 0.001 (the
+    /// commands carry it with 4 decimals).
     pub accel: f64,
     /// |θ̇ᵢ| bound (rad/s).
     pub speed: f64,
@@ -168,12 +169,13 @@ pub struct MappingSection {
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 #[serde(default, deny_unknown_fields)]
 pub struct WatchdogSection {
-    /// Tracker silent longer than this → decelerate to rest (s).
+    /// Tracker silent longer than this → decelerate to rest (s; at most 10).
     pub tracker_timeout: f64,
-    /// Robot state older than this → stop (s).
+    /// Robot state older than this → stop (s; at most 10).
     pub robot_stale: f64,
     /// `speedj`'s `t`: how long a command holds if no newer one arrives (s), a little
-    /// more than Ts so the arm stops by itself when the host falls silent.
+    /// more than Ts (by 1 ms at least) so the arm stops by itself when the host falls
+    /// silent.
     pub speedj_hold: f64,
 }
 
@@ -223,6 +225,13 @@ impl Default for MappingSection {
         }
     }
 }
+
+/// Longest watchdog wait (s): beyond it the watchdog no longer protects anything.
+const MAX_WATCHDOG_S: f64 = 10.0;
+/// Resolution of the times in a streamed script line (s): they carry 4 decimals.
+const SCRIPT_TIME_STEP_S: f64 = 1e-3;
+/// Smallest acceleration a script line can carry (rad/s²) at its 4 decimals, with margin.
+const MIN_SCRIPT_ACCEL: f64 = 1e-3;
 
 /// The tool pointing straight down, flange x along base y: the end-effector orientation
 /// of the UR5 at (0, −π/2, π/2, −π/2, −π/2, 0), the start pose of `teleop sim` (a half
@@ -480,13 +489,32 @@ impl LiveConfig {
             ));
         }
         let wd = &self.watchdog;
-        pos("watchdog.tracker_timeout", wd.tracker_timeout)?;
-        pos("watchdog.robot_stale", wd.robot_stale)?;
-        if !(wd.speedj_hold > c.ts && wd.speedj_hold.is_finite()) {
+        for (key, v) in [
+            ("watchdog.tracker_timeout", wd.tracker_timeout),
+            ("watchdog.robot_stale", wd.robot_stale),
+        ] {
+            if !(v.is_finite() && v > 0.0 && v <= MAX_WATCHDOG_S) {
+                return Err(bad(
+                    key,
+                    v,
+                    "must be a positive number of seconds, at most 10 (a longer wait is no watchdog)",
+                ));
+            }
+        }
+        // speedj's time is sent with 4 decimals: it must exceed Ts after that rounding.
+        if !(wd.speedj_hold.is_finite() && wd.speedj_hold >= c.ts + SCRIPT_TIME_STEP_S) {
             return Err(bad(
                 "watchdog.speedj_hold",
                 wd.speedj_hold,
-                "must exceed control.ts so the arm does not stop between commands",
+                "must exceed control.ts by 1 ms at least, so the arm does not stop between commands",
+            ));
+        }
+        // speedj and stopj send the acceleration with 4 decimals: 0.0000 would be no bound.
+        if l.accel < MIN_SCRIPT_ACCEL {
+            return Err(bad(
+                "limits.accel",
+                l.accel,
+                "must be at least 0.001 rad/s² (the command carries 4 decimals)",
             ));
         }
         Ok(())
@@ -544,5 +572,26 @@ mod tests {
             .unwrap_err()
             .to_string();
         assert!(e.contains("speedj_hold"), "{e}");
+    }
+
+    /// Values that pass as positive numbers but break the loop: a watchdog wait that
+    /// overflows a Duration (a panic at start) or waits for ever, an acceleration or a
+    /// speedj time that the command's 4 decimals round to nothing.
+    #[test]
+    fn values_the_command_or_the_watchdog_cannot_carry_are_refused() {
+        for (toml, key) in [
+            ("[watchdog]\nrobot_stale = 1e300", "watchdog.robot_stale"),
+            (
+                "[watchdog]\ntracker_timeout = 11",
+                "watchdog.tracker_timeout",
+            ),
+            ("[limits]\naccel = 1e-5", "limits.accel"),
+            ("[watchdog]\nspeedj_hold = 0.10004", "watchdog.speedj_hold"),
+        ] {
+            let e = LiveConfig::from_toml(toml).unwrap_err().to_string();
+            assert!(e.contains(key), "{toml}: {e}");
+        }
+        assert!(LiveConfig::from_toml("[watchdog]\nrobot_stale = 10").is_ok());
+        assert!(LiveConfig::from_toml("[watchdog]\nspeedj_hold = 0.101").is_ok());
     }
 }

@@ -63,8 +63,18 @@ pub fn make_current_thread_realtime(priority: i32, cpu: Option<usize>) -> RtStat
 pub fn pin_current_thread(cpu: usize) -> std::io::Result<()> {
     #[cfg(target_os = "linux")]
     {
-        // SAFETY: cpu_set_t is a plain bit set; CPU_ZERO/CPU_SET write within it, and the
-        // size passed is its own size. Pid 0 means the calling thread.
+        if cpu >= libc::CPU_SETSIZE as usize {
+            return Err(std::io::Error::new(
+                std::io::ErrorKind::InvalidInput,
+                format!(
+                    "CPU {cpu} is beyond the {} a CPU set holds",
+                    libc::CPU_SETSIZE
+                ),
+            ));
+        }
+        // SAFETY: cpu_set_t is a plain bit set; CPU_ZERO/CPU_SET write within it (cpu is
+        // below CPU_SETSIZE, checked above), and the size passed is its own size. Pid 0
+        // means the calling thread.
         let rc = unsafe {
             let mut set: libc::cpu_set_t = std::mem::zeroed();
             libc::CPU_ZERO(&mut set);

@@ -65,10 +65,17 @@ impl SessionLog {
         }
     }
 
-    /// Creates the file.
+    /// Creates the file and writes its header (an error if that fails).
     pub fn create(path: &std::path::Path, config: &MpcConfig) -> std::io::Result<Self> {
         let file = std::fs::File::create(path)?;
-        Ok(Self::new(Box::new(std::io::BufWriter::new(file)), config))
+        let mut log = Self::new(Box::new(std::io::BufWriter::new(file)), config);
+        // The header reaches the file now: a log that cannot be written (a full disk) is
+        // found before the run, not as the arm starts to move.
+        log.out.flush()?;
+        if log.failed {
+            return Err(std::io::Error::other("the header could not be written"));
+        }
+        Ok(log)
     }
 
     /// The header's column names.
@@ -207,6 +214,14 @@ impl Write for MemoryLog {
 mod tests {
     use super::*;
     use crate::ur::{RobotMode, SafetyMode};
+
+    /// A log that cannot be written (a full disk) is an error when it is created, before
+    /// the run, not a buffered header that fails once the arm moves.
+    #[test]
+    fn a_log_on_a_full_disk_fails_at_creation() {
+        let e = SessionLog::create(std::path::Path::new("/dev/full"), &MpcConfig::paper());
+        assert!(e.is_err());
+    }
 
     #[test]
     fn rows_have_the_sim_columns_then_the_live_ones() {

@@ -250,31 +250,20 @@ fn dry_run_computes_but_commands_nothing() {
 /// emulator faults and latencies that never fire or overflow.
 #[test]
 fn run_and_emulator_refuse_arguments_they_cannot_honour() {
+    let run = |flag: &'static str, value: &'static str| {
+        vec![
+            "run",
+            "--robot",
+            "127.0.0.1",
+            "--tracker",
+            "/nonexistent",
+            flag,
+            value,
+        ]
+    };
     for (args, flag) in [
-        (
-            vec![
-                "run",
-                "--robot",
-                "127.0.0.1",
-                "--tracker",
-                "/nonexistent",
-                "--port-offset",
-                "40000",
-            ],
-            "--port-offset",
-        ),
-        (
-            vec![
-                "run",
-                "--robot",
-                "127.0.0.1",
-                "--tracker",
-                "/nonexistent",
-                "--cpu",
-                "5000",
-            ],
-            "--cpu",
-        ),
+        (run("--port-offset", "40000"), "--port-offset"),
+        (run("--cpu", "5000"), "--cpu"),
         (vec!["emulate-ur", "--latency-ms", "1e300"], "--latency-ms"),
         (vec!["emulate-ur", "--duration", "nan"], "--duration"),
         (vec!["emulate-ur", "--lag", "inf"], "--lag"),

@@ -73,6 +73,11 @@ fn sim_writes_summary_log_plots_and_exported_qps() {
     let _ = std::fs::remove_dir_all(&dir);
 }
 
+/// A one-second in-process run with one more flag.
+fn in_process_with(flag: &'static str, value: &'static str) -> Vec<&'static str> {
+    vec!["sim", "--arm", "in-process", "--duration", "1", flag, value]
+}
+
 #[test]
 fn sim_rejects_bad_arguments_with_a_message() {
     for args in [
@@ -87,33 +92,9 @@ fn sim_rejects_bad_arguments_with_a_message() {
         vec!["sim", "--arm", "in-process", "--duration", "1e9"],
         vec!["sim", "--arm", "in-process", "--duration", "0.04"],
         // Options of another mode are not ignored.
-        vec![
-            "sim",
-            "--arm",
-            "in-process",
-            "--duration",
-            "1",
-            "--scale",
-            "2",
-        ],
-        vec![
-            "sim",
-            "--arm",
-            "in-process",
-            "--duration",
-            "1",
-            "--shoulder",
-            "0,0,1",
-        ],
-        vec![
-            "sim",
-            "--arm",
-            "in-process",
-            "--duration",
-            "1",
-            "--ur-version",
-            "3.2",
-        ],
+        in_process_with("--scale", "2"),
+        in_process_with("--shoulder", "0,0,1"),
+        in_process_with("--ur-version", "3.2"),
     ] {
         let out = teleop(&args);
         assert!(!out.status.success(), "{args:?} should fail");
@@ -233,10 +214,9 @@ fn sim_refuses_scenario_files_it_cannot_run() {
         ),
         ("empty_span", "0,0.4,0.1,0.3,1,0,0,0\n", "", "lasts 0 s"),
     ];
-    for (name, rows, line, message) in cases {
-        let path = dir.join(format!("{name}.csv"));
-        std::fs::write(&path, format!("{header}{rows}")).unwrap();
-        let out = teleop(&[
+    let out_dir = dir.join("out");
+    let sim_on = |path: &std::path::Path| {
+        teleop(&[
             "sim",
             "--arm",
             "in-process",
@@ -244,8 +224,13 @@ fn sim_refuses_scenario_files_it_cannot_run() {
             "--scenario",
             path.to_str().unwrap(),
             "--out",
-            dir.join("out").to_str().unwrap(),
-        ]);
+            out_dir.to_str().unwrap(),
+        ])
+    };
+    for (name, rows, line, message) in cases {
+        let path = dir.join(format!("{name}.csv"));
+        std::fs::write(&path, format!("{header}{rows}")).unwrap();
+        let out = sim_on(&path);
         let err = String::from_utf8_lossy(&out.stderr);
         assert!(!out.status.success(), "{name}: should fail");
         assert!(
@@ -263,17 +248,7 @@ fn sim_refuses_scenario_files_it_cannot_run() {
         format!("\u{feff}{header}# a comment\n0,0.4,0.1,0.3,1,0,0,0\n1,0.4,0.1,0.3,1,0,0,0\n"),
     )
     .unwrap();
-    let out = teleop(&[
-        "sim",
-        "--arm",
-        "in-process",
-        "--quiet",
-        "--scenario",
-        fine.to_str().unwrap(),
-        "--out",
-        dir.join("out").to_str().unwrap(),
-    ]);
-    common::assert_success(&out);
+    common::assert_success(&sim_on(&fine));
     let _ = std::fs::remove_dir_all(&dir);
 }
 

@@ -33,9 +33,7 @@ impl Settings {
         dual_tolerance: 1e-12,
         confirm_infeasibility: true,
     };
-}
 
-impl Settings {
     /// True when every tolerance is a finite, non-negative number: a solve refuses other
     /// settings (with `NumericalFailure`), since a NaN tolerance would make every
     /// comparison false and every constraint look satisfied.

@@ -154,6 +154,16 @@ pub fn load_trial(path: &Path) -> Result<Trial> {
             path.display()
         );
     }
+    // The filters skip a sample they cannot use: a trial of such samples would score the
+    // untouched initial estimate as if the filter had run.
+    for (key, signal) in [("imu_gyr", &gyr), ("imu_acc", &acc), ("imu_mag", &mag)] {
+        if let Some(i) = signal.iter().position(|v| v.iter().any(|x| !x.is_finite())) {
+            bail!("{}: `{key}` sample {} is not finite", path.display(), i + 1);
+        }
+    }
+    if acc.iter().all(|a| a.iter().all(|x| *x == 0.0)) {
+        bail!("{}: `imu_acc` is zero throughout", path.display());
+    }
     Ok(Trial {
         name,
         sampling_rate,

@@ -81,9 +81,14 @@ fn quat_rotate_inv(q: [f64; 4], v: [f64; 3]) -> [f64; 3] {
 }
 
 fn write_trial(path: &Path, n: usize, truth: [f64; 4]) {
+    write_trial_with_gyro(path, n, truth, 0.0);
+}
+
+/// [`write_trial`] with every gyro sample at `gyro` (rad/s) on each axis.
+fn write_trial_with_gyro(path: &Path, n: usize, truth: [f64; 4], gyro: f64) {
     let acc = quat_rotate_inv(truth, [0.0, 0.0, 9.81]);
     let mag = quat_rotate_inv(truth, [0.0, 20.0, -40.0]); // ENU: north and down
-    let gyr: Vec<[f64; 3]> = (0..n).map(|_| [0.0; 3]).collect();
+    let gyr: Vec<[f64; 3]> = (0..n).map(|_| [gyro; 3]).collect();
     let accs: Vec<[f64; 3]> = (0..n).map(|_| acc).collect();
     let mags: Vec<[f64; 3]> = (0..n).map(|_| mag).collect();
     // The reference has a gap at samples 10..20, as optical data does.
@@ -224,4 +229,23 @@ fn eval_broad_prints_one_json_line_per_trial_and_the_mean() {
         assert!(err.contains("error:") && !err.contains("panicked"), "{err}");
     }
     std::fs::remove_dir_all(&dir).unwrap();
+}
+
+/// A trial whose IMU samples the filters cannot use is refused: its "RMSE" would have
+/// scored the untouched initial estimate (34.4° for the identity) as if a filter had run.
+#[test]
+fn a_trial_of_unusable_imu_samples_is_refused() {
+    let dir = std::env::temp_dir().join(format!("teleop-broad-nan-{}", std::process::id()));
+    std::fs::create_dir_all(&dir).unwrap();
+    let path = dir.join("01_nan.mat");
+    write_trial_with_gyro(&path, 60, [1.0, 0.0, 0.0, 0.0], f64::NAN);
+    let Err(err) = broad::load_trial(&path) else {
+        panic!("a trial of NaN gyro samples was loaded");
+    };
+    let err = err.to_string();
+    assert!(
+        err.contains("imu_gyr") && err.contains("not finite"),
+        "{err}"
+    );
+    let _ = std::fs::remove_dir_all(&dir);
 }

@@ -246,8 +246,9 @@ fn dry_run_computes_but_commands_nothing() {
 
 /// Arguments that crashed, hung or silently misbehaved are refused with the flag named,
 /// before the tracker or the robot is opened: a port offset that wraps past 65535 (it
-/// connected to a wrong port), a CPU beyond the machine's (an abort in the CPU set), and
-/// emulator faults and latencies that never fire or overflow.
+/// connected to a wrong port), a CPU beyond the machine's (an abort in the CPU set),
+/// emulator faults and latencies that never fire or overflow, and tracker-link times that
+/// overflow a Duration or a baud rate of 0 (a hang-up on a real tty).
 #[test]
 fn run_and_emulator_refuse_arguments_they_cannot_honour() {
     let run = |flag: &'static str, value: &'static str| {
@@ -260,6 +261,9 @@ fn run_and_emulator_refuse_arguments_they_cannot_honour() {
             flag,
             value,
         ]
+    };
+    let tracker = |flag: &'static str, value: &'static str| {
+        vec!["tracker", "--port", "/nonexistent", flag, value]
     };
     for (args, flag) in [
         (run("--port-offset", "40000"), "--port-offset"),
@@ -275,6 +279,10 @@ fn run_and_emulator_refuse_arguments_they_cannot_honour() {
             vec!["emulate-ur", "--drop-connections-at", "nan"],
             "--drop-connections-at",
         ),
+        (tracker("--duration", "1e30"), "--duration"),
+        (tracker("--print-hz", "1e-30"), "--print-hz"),
+        (tracker("--baud", "0"), "--baud"),
+        (run("--tracker-baud", "0"), "--tracker-baud"),
     ] {
         let out = Command::new(env!("CARGO_BIN_EXE_teleop"))
             .args(&args)

@@ -30,6 +30,8 @@ pub struct LinkCounters {
     pub dropped_frames: u64,
     /// Frames whose sequence number went backwards (a firmware restart or reordering).
     pub seq_resets: u64,
+    /// Frames with the same sequence number as the one before (sent twice).
+    pub duplicate_frames: u64,
     /// Frames with a version this decoder does not read (also counted as malformed).
     pub unsupported_version: u64,
 }
@@ -68,6 +70,7 @@ impl Decoder {
                 bytes_discarded: 0,
                 dropped_frames: 0,
                 seq_resets: 0,
+                duplicate_frames: 0,
                 unsupported_version: 0,
             },
         }
@@ -146,7 +149,9 @@ impl Decoder {
     fn note_seq(&mut self, seq: u32) {
         if let Some(last) = self.last_seq {
             let gap = seq.wrapping_sub(last).wrapping_sub(1);
-            if gap < 1 << 31 {
+            if seq == last {
+                self.counters.duplicate_frames += 1;
+            } else if gap < 1 << 31 {
                 self.counters.dropped_frames += gap as u64;
             } else {
                 self.counters.seq_resets += 1;

@@ -18,6 +18,9 @@ use super::crc32::crc32;
 /// Wire-only status bit: the elbow-angle field carries a measurement (decoded into
 /// [`Frame::elbow_rad`] being `Some`, not kept in [`Status`]).
 pub(crate) const ELBOW_VALID: u8 = 1 << 7;
+/// How far from 1 the squared norm of a frame's quaternion may be: f32 rounding of a unit
+/// quaternion is ~1e-7; 2e-3 (a norm within 1e-3 of 1) leaves room for a sender's own.
+const UNIT_NORM2_TOLERANCE: f32 = 2e-3;
 
 /// Wire-format version this code writes and reads.
 pub const VERSION: u8 = 1;
@@ -165,12 +168,19 @@ impl Frame {
             get_f32(p, 34),
         ];
         let elbow = get_f32(p, 38);
-        if !position
-            .iter()
-            .chain(orientation.iter())
-            .chain(core::iter::once(&elbow))
-            .all(|v| v.is_finite())
+        // The elbow field means something only with its bit set.
+        let elbow_ok = !elbow_valid || elbow.is_finite();
+        if !(elbow_ok
+            && position
+                .iter()
+                .chain(orientation.iter())
+                .all(|v| v.is_finite()))
         {
+            return Err(PacketError::Invalid);
+        }
+        // The orientation is a unit quaternion (f32 rounding aside): another is no pose.
+        let norm2: f32 = orientation.iter().map(|v| v * v).sum();
+        if libm::fabsf(norm2 - 1.0) > UNIT_NORM2_TOLERANCE {
             return Err(PacketError::Invalid);
         }
         Ok(Frame {

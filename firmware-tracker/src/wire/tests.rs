@@ -144,6 +144,40 @@ fn unknown_version_and_invalid_numbers_are_refused() {
         Err(PacketError::Invalid)
     );
     assert_eq!(Frame::from_packet(&p[..10]), Err(PacketError::Length));
+    // A quaternion that is not a unit one is no orientation.
+    for q in [[0.0; 4], [5.0; 4], [1.0, 0.0, 0.0, 0.05]] {
+        let mut f = sample(1);
+        f.hand.orientation = q;
+        assert_eq!(
+            Frame::from_packet(&f.to_packet()),
+            Err(PacketError::Invalid),
+            "{q:?}"
+        );
+    }
+    // The elbow field means nothing without its bit: a NaN there does not spoil the frame.
+    let mut f = sample(3); // seq % 3 == 0: no elbow
+    assert_eq!(f.elbow_rad, None);
+    let mut p = f.to_packet();
+    p[38..42].copy_from_slice(&f32::NAN.to_le_bytes());
+    let crc = crc32(&p[..PAYLOAD_LEN]);
+    p[PAYLOAD_LEN..].copy_from_slice(&crc.to_le_bytes());
+    f.elbow_rad = None;
+    assert_eq!(Frame::from_packet(&p), Ok(f));
+}
+
+/// A frame sent twice is a duplicate, neither a drop nor a reset of the sequence.
+#[test]
+fn a_repeated_sequence_number_counts_as_a_duplicate() {
+    let mut dec = Decoder::new();
+    for seq in [5, 5, 5, 6] {
+        let (b, n) = encode(&sample(seq));
+        dec.push(&b[..n], |_| {});
+    }
+    let c = dec.counters();
+    assert_eq!(
+        (c.duplicate_frames, c.seq_resets, c.dropped_frames),
+        (2, 0, 0)
+    );
 }
 
 /// Appends one piece of garbage: random bytes, a corrupted or truncated frame, zeros.
@@ -257,7 +291,7 @@ mod properties {
     use proptest::prelude::*;
 
     proptest! {
-        /// Any frame survives encode → decode bit-exactly.
+        /// Any frame (finite, with a unit quaternion) survives encode → decode bit-exactly.
         #[test]
         fn any_finite_frame_round_trips(
             seq: u32, ts: u32, status in 0u8..8,
@@ -265,6 +299,9 @@ mod properties {
             q in prop::array::uniform4(-1.0f32..1.0),
             elbow in prop::option::of(-3.2f32..3.2),
         ) {
+            let norm = libm::sqrtf(q.iter().map(|v| v * v).sum());
+            prop_assume!(norm > 0.1);
+            let q = q.map(|v| v / norm);
             let f = Frame { seq, timestamp_us: ts, status: Status(status),
                 hand: HandPose { position: p, orientation: q }, elbow_rad: elbow };
             let (b, n) = encode(&f);

@@ -30,8 +30,9 @@ pub struct RunArgs {
     /// Serial port of the arm tracker (e.g. /dev/ttyACM0).
     #[arg(long)]
     pub tracker: String,
-    /// Baud rate of the tracker's serial port.
-    #[arg(long, default_value_t = 460_800)]
+    /// Baud rate of the tracker's serial port (1200 to 4000000).
+    #[arg(long, default_value_t = 460_800,
+          value_parser = clap::value_parser!(u32).range(1200..=4_000_000))]
     pub tracker_baud: u32,
     /// TOML configuration (see config/teleop.example.toml); defaults to the paper's values.
     #[arg(long)]

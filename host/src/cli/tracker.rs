@@ -107,6 +107,10 @@ pub fn run(args: TrackerArgs) -> Result<()> {
 
 /// A fresh filter of `kind` for samples every `dt` seconds.
 pub fn make_filter(kind: FilterKind, dt: f32, beta: f32) -> Result<Box<dyn OrientationFilter>> {
+    // Both filters need a real sample period (an absurd sampling rate gives 0 or inf).
+    if !(dt.is_finite() && dt > 0.0) {
+        bail!("invalid sample period {dt} s");
+    }
     Ok(match kind {
         FilterKind::Vqf => Box::new(
             VqfFilter::new(dt, VqfParams::default())

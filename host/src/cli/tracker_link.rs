@@ -18,8 +18,9 @@ pub struct TrackerPortArgs {
     /// Serial device of the tracker (e.g. /dev/ttyUSB0, or the pty QEMU prints).
     #[arg(long, value_name = "PATH")]
     pub port: String,
-    /// Baud rate of the tracker's UART.
-    #[arg(long, value_name = "B", default_value_t = 460_800)]
+    /// Baud rate of the tracker's UART (1200 to 4000000; 0 would hang up a real tty).
+    #[arg(long, value_name = "B", default_value_t = 460_800,
+          value_parser = clap::value_parser!(u32).range(1200..=4_000_000))]
     pub baud: u32,
     /// Stop after this many seconds (default: run until interrupted).
     #[arg(long, value_name = "S")]
@@ -93,24 +94,22 @@ impl SyntheticCheck {
 
 /// Runs `teleop tracker --port …`.
 pub fn run_port(args: TrackerPortArgs) -> anyhow::Result<()> {
-    if args.print_hz.is_nan() || args.print_hz <= 0.0 {
-        bail!("--print-hz must be positive");
-    }
+    // Both become Durations, which hold at most about 5.8e11 years.
+    let print_every = match Duration::try_from_secs_f64(1.0 / args.print_hz) {
+        Ok(d) if args.print_hz.is_finite() && args.print_hz > 0.0 => d,
+        _ => bail!("--print-hz must be a positive, finite number of lines per second"),
+    };
     let duration = args
         .duration
-        .map(|s| {
-            if s > 0.0 && s.is_finite() {
-                Ok(Duration::from_secs_f64(s))
-            } else {
-                Err(anyhow::anyhow!(
-                    "--duration must be a positive number of seconds"
-                ))
-            }
+        .map(|s| match Duration::try_from_secs_f64(s) {
+            Ok(d) if s > 0.0 => Ok(d),
+            _ => Err(anyhow::anyhow!(
+                "--duration must be a positive number of seconds that a clock can hold"
+            )),
         })
         .transpose()?;
     let link = TrackerLink::open(&args.port, args.baud)?;
     let start = Instant::now();
-    let print_every = Duration::from_secs_f64(1.0 / args.print_hz);
     let mut next_print = start + print_every;
     let mut check = SyntheticCheck::default();
     loop {
@@ -190,6 +189,9 @@ fn stats_json(s: &LinkStats) -> serde_json::Value {
         "resyncs": c.resyncs,
         "dropped_frames": c.dropped_frames,
         "seq_resets": c.seq_resets,
+        "duplicate_frames": c.duplicate_frames,
+        "unsupported_version": c.unsupported_version,
+        "bytes_discarded": c.bytes_discarded,
         "queue_overflow": s.queue_overflow,
         "last_frame_age_s": s.last_frame_age.map(|a| a.as_secs_f64()),
     })

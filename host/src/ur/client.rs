@@ -111,14 +111,31 @@ fn connect(host: &str, port: u16, timeout: Duration) -> Result<TcpStream, UrErro
 struct Framed {
     stream: TcpStream,
     buf: Vec<u8>,
+    /// While set (a handshake), `next` fails once it has passed: a peer that trickles a
+    /// packet a byte at a time, or floods packets the handshake skips, would otherwise hold
+    /// the caller for ever (each byte restarts the socket's own timeout).
+    deadline: Option<(Instant, f64)>,
 }
 
 impl Framed {
+    fn new(stream: TcpStream) -> Self {
+        Self {
+            stream,
+            buf: Vec::new(),
+            deadline: None,
+        }
+    }
+
     fn next(
         &mut self,
         split: fn(&[u8]) -> Result<Option<super::Split<'_>>, UrError>,
     ) -> Result<Vec<u8>, UrError> {
         loop {
+            if let Some((at, seconds)) = self.deadline {
+                if Instant::now() > at {
+                    return Err(UrError::Stale(seconds));
+                }
+            }
             if let Some((p, _)) = split(&self.buf)? {
                 let p = p.to_vec();
                 self.buf.drain(..p.len());
@@ -141,15 +158,13 @@ impl UrClient {
     /// Connects, reads the version, sets up the state stream.
     pub fn connect(config: &ClientConfig) -> Result<Self, UrError> {
         let secondary = connect(&config.host, config.secondary_port, config.timeout)?;
-        let mut sec = Framed {
-            stream: secondary.try_clone()?,
-            buf: Vec::new(),
-        };
-        let deadline = Instant::now() + config.timeout * 2;
+        let mut sec = Framed::new(secondary.try_clone()?);
+        let handshake = (
+            Instant::now() + config.timeout * 2,
+            config.timeout.as_secs_f64() * 2.0,
+        );
+        sec.deadline = Some(handshake);
         let version = loop {
-            if Instant::now() > deadline {
-                return Err(UrError::Stale(config.timeout.as_secs_f64() * 2.0));
-            }
             let m = sec.next(primary::split_message)?;
             if let PrimaryMessage::Version { version, .. } = primary::parse(&m, None)? {
                 break version;
@@ -162,6 +177,8 @@ impl UrClient {
         let alive = Arc::new(AtomicBool::new(true));
         let mut threads = Vec::new();
         let mut sockets = vec![secondary.try_clone()?];
+        // The handshake is over: the stream below has its own timeouts.
+        sec.deadline = None;
         // Robot mode / stop flags from the secondary interface.
         {
             let (latest, alive) = (latest.clone(), alive.clone());
@@ -199,11 +216,13 @@ impl UrClient {
             Transport::Rtde => {
                 let s = connect(&config.host, config.rtde_port, config.timeout)?;
                 sockets.push(s.try_clone()?);
-                let mut f = Framed {
-                    stream: s,
-                    buf: Vec::new(),
-                };
+                let mut f = Framed::new(s);
+                f.deadline = Some((
+                    Instant::now() + config.timeout * 2,
+                    config.timeout.as_secs_f64() * 2.0,
+                ));
                 let types = rtde_handshake(&mut f, version)?;
+                f.deadline = None;
                 f.stream
                     .set_read_timeout(Some(Duration::from_millis(200)))?;
                 let (latest, alive) = (latest.clone(), alive.clone());
@@ -227,10 +246,7 @@ impl UrClient {
             Transport::Realtime => {
                 let s = connect(&config.host, config.realtime_port, config.timeout)?;
                 sockets.push(s.try_clone()?);
-                let mut f = Framed {
-                    stream: s,
-                    buf: Vec::new(),
-                };
+                let mut f = Framed::new(s);
                 f.stream
                     .set_read_timeout(Some(Duration::from_millis(200)))?;
                 let (latest, alive) = (latest.clone(), alive.clone());
@@ -471,7 +487,7 @@ fn rtde_state(v: &[RtdeValue], generation: super::Generation) -> Result<RobotSta
         _ => Err(bad(f)),
     };
     match v {
-        [RtdeValue::Double(t), q, qd, rm, sm] => Ok(RobotState {
+        [RtdeValue::Double(t), q, qd, rm, sm] if t.is_finite() => Ok(RobotState {
             time: *t,
             q: joints(q, "actual_q")?,
             qd: joints(qd, "actual_qd")?,

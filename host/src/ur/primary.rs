@@ -148,8 +148,14 @@ fn parse_robot_message(r: &mut Reader) -> Result<PrimaryMessage, UrError> {
         let project = String::from_utf8_lossy(r.take(n as usize)?).into_owned();
         let major = r.u8()? as u32;
         let minor = r.u8()? as u32;
-        let bugfix = r.i32()?.max(0) as u32;
-        let build = r.i32()?.max(0) as u32;
+        let count = |v: i32, field: &'static str| {
+            u32::try_from(v).map_err(|_| UrError::Malformed {
+                field,
+                detail: format!("{v}"),
+            })
+        };
+        let bugfix = count(r.i32()?, "version bugfix")?;
+        let build = count(r.i32()?, "version build")?;
         let _date = r.rest();
         return Ok(PrimaryMessage::Version {
             version: ControllerVersion {

@@ -124,7 +124,8 @@ pub fn parse(packet: &[u8], version: ControllerVersion) -> Result<RealtimeSample
             have: packet.len(),
         });
     }
-    if !expected.accepts(declared) {
+    // Every packet is its length field and whole doubles.
+    if !expected.accepts(declared) || (declared - 4) % 8 != 0 {
         return Err(UrError::UnexpectedLength {
             got: declared,
             expected: format!("{expected:?}"),
@@ -142,6 +143,16 @@ pub fn parse(packet: &[u8], version: ControllerVersion) -> Result<RealtimeSample
     let qd = j(idx::QD_ACTUAL);
     finite(&q, "q_actual")?;
     finite(&qd, "qd_actual")?;
+    let (q_target, qd_target) = (j(idx::Q_TARGET), j(idx::QD_TARGET));
+    finite(&q_target, "q_target")?;
+    finite(&qd_target, "qd_target")?;
+    let time = d[idx::TIME];
+    if !time.is_finite() {
+        return Err(UrError::Malformed {
+            field: "time",
+            detail: format!("{time}"),
+        });
+    }
     let mode_code = code(d[idx::ROBOT_MODE], "robot_mode")?;
     let robot_mode = RobotMode::from_code(mode_code, generation);
     let (safety_mode, speed_scaling) = match generation {
@@ -151,16 +162,22 @@ pub fn parse(packet: &[u8], version: ControllerVersion) -> Result<RealtimeSample
             d[idx::SPEED_SCALING],
         ),
     };
+    if !(0.0..=1.0).contains(&speed_scaling) {
+        return Err(UrError::Malformed {
+            field: "speed_scaling",
+            detail: format!("{speed_scaling} is not a fraction"),
+        });
+    }
     Ok(RealtimeSample {
         state: RobotState {
-            time: d[idx::TIME],
+            time,
             q,
             qd,
             robot_mode,
             safety_mode,
         },
-        q_target: j(idx::Q_TARGET),
-        qd_target: j(idx::QD_TARGET),
+        q_target,
+        qd_target,
         speed_scaling,
     })
 }

@@ -107,9 +107,8 @@ pub struct TrackerPoseSource {
     calibration: Calibration,
     last_seq: Option<u32>,
     last: Option<(HandPose, Instant)>,
-    /// The first of the unusable frames (uncalibrated or faulted) seen since the last
-    /// usable one, if the newest frame is unusable.
-    unusable_since: Option<u32>,
+    /// The newest frames are unusable (uncalibrated or faulted): said once, when it starts.
+    ignoring: bool,
 }
 
 impl TrackerPoseSource {
@@ -120,7 +119,7 @@ impl TrackerPoseSource {
             calibration,
             last_seq: None,
             last: None,
-            unusable_since: None,
+            ignoring: false,
         }
     }
 
@@ -141,7 +140,7 @@ impl PoseSource for TrackerPoseSource {
         let usable = status.calibrated() && !status.sensor_fault();
         let fresh = self.last_seq != Some(tracked.frame.seq);
         if !usable {
-            if fresh && self.unusable_since.is_none() {
+            if !self.ignoring {
                 log::warn!(
                     "tracker frame {} is {}: not followed until the tracker reports a calibrated, \
                      fault-free pose",
@@ -153,13 +152,11 @@ impl PoseSource for TrackerPoseSource {
                     }
                 );
             }
-            if fresh {
-                self.unusable_since.get_or_insert(tracked.frame.seq);
-            }
+            self.ignoring = true;
             self.last_seq = Some(tracked.frame.seq);
             return self.last;
         }
-        if fresh && self.unusable_since.take().is_some() {
+        if std::mem::take(&mut self.ignoring) {
             log::info!(
                 "tracker frame {}: calibrated, fault-free poses again",
                 tracked.frame.seq

@@ -7,7 +7,13 @@
 //! the computation's own worst case from the machine's interruptions, and the lowest table
 //! clearance the timed closed loop kept (so that no figure is bought with safety).
 //!
-//! `cargo bench -p teleop-host --bench control_timing` (add `-- --no-stress` for a quiet run)
+//! Every scenario is run several times (`--runs`, default 5), the scenarios taking turns.
+//! The plans are the same to the bit in every run, so each control step does the same work
+//! each time: the step's fastest run is the computation's own cost, and the columns over all
+//! runs show what the machine added to it (a virtual machine's host can stop a vCPU for
+//! milliseconds without the guest seeing any steal).
+//!
+//! `cargo bench -p teleop-host --bench control_timing [-- --no-stress] [-- --runs R]`
 
 use std::sync::atomic::{AtomicBool, Ordering};
 use std::sync::Arc;
@@ -36,33 +42,198 @@ fn stress(stop: Arc<AtomicBool>, cpu: usize) {
     std::hint::black_box(&buffer);
 }
 
-/// The share of CPU time stolen between two `/proc/stat` readings, as text.
-fn steal_share(before: Option<(u64, u64)>, after: Option<(u64, u64)>) -> String {
+/// The share of CPU time stolen between two `/proc/stat` readings (%).
+fn steal_share(before: Option<(u64, u64)>, after: Option<(u64, u64)>) -> Option<f64> {
     match (before, after) {
         (Some((s0, t0)), Some((s1, t1))) if t1 > t0 => {
-            format!("{:.0}%", 100.0 * (s1 - s0) as f64 / (t1 - t0) as f64)
+            Some(100.0 * s1.saturating_sub(s0) as f64 / (t1 - t0) as f64)
         }
-        _ => "n/a".into(),
+        _ => None,
     }
 }
 
+/// What the command line asks for.
+struct Args {
+    /// Leave CPU 1 idle instead of running the stress load on it.
+    no_stress: bool,
+    /// Times each scenario is run.
+    runs: usize,
+}
+
+const USAGE: &str = "\
+usage: cargo bench -p teleop-host --bench control_timing [-- OPTIONS]
+
+  --no-stress   leave CPU 1 idle (a quiet run) instead of running the stress load on it
+  --runs R      run every scenario R times, the scenarios taking turns (default 5, 1..=100);
+                a step's fastest run is the computation's own cost (the `own` columns)
+  --help        this text";
+
+/// Parses the arguments after `--`; `--bench`, which cargo adds, is ignored.
+fn parse_args() -> Result<Option<Args>, String> {
+    let mut args = Args {
+        no_stress: false,
+        runs: 5,
+    };
+    let mut it = std::env::args().skip(1);
+    while let Some(a) = it.next() {
+        match a.as_str() {
+            "--bench" => {}
+            "--no-stress" => args.no_stress = true,
+            "--runs" => {
+                let v = it.next().ok_or("--runs needs a number")?;
+                args.runs = v
+                    .parse()
+                    .ok()
+                    .filter(|r| (1..=100).contains(r))
+                    .ok_or_else(|| {
+                        format!("--runs takes a whole number from 1 to 100, not '{v}'")
+                    })?;
+            }
+            "-h" | "--help" => return Ok(None),
+            other => return Err(format!("unknown argument '{other}'")),
+        }
+    }
+    Ok(Some(args))
+}
+
+/// One closed-loop run of one scenario, as timed.
+struct Run {
+    /// Wall time of each control step's computation (µs).
+    wall: Vec<f64>,
+    /// The control thread's CPU time over each step (µs).
+    cpu: Vec<f64>,
+    /// The joint accelerations commanded at each step, as bits: the plan's fingerprint.
+    plan: Vec<[u64; 6]>,
+    /// Steps longer than Ts.
+    misses: usize,
+    /// Steps whose QP work budget ran out.
+    budget: usize,
+    /// Lowest table clearance of any test point (m).
+    lowest_z: f64,
+    /// Share of the machine's CPU time its hypervisor took during the run (%), if known.
+    steal: Option<f64>,
+}
+
+/// Runs `scenario` once in closed loop, timing every control step.
+fn run_once(scenario: &dyn Scenario) -> anyhow::Result<Run> {
+    let options = SimOptions {
+        duration: scenario.duration(),
+        ..Default::default()
+    };
+    let (mut wall, mut cpu, mut plan) = (Vec::new(), Vec::new(), Vec::new());
+    let steal_before = steal_ticks();
+    let result = run(
+        scenario,
+        &options,
+        |r| {
+            wall.push(r.solve_us);
+            cpu.push(r.solve_cpu_us);
+            plan.push(r.u.map(f64::to_bits));
+        },
+        &mut |_| {},
+    )?;
+    Ok(Run {
+        wall,
+        cpu,
+        plan,
+        misses: result.summary.deadline_misses,
+        budget: result.summary.work_budget_steps,
+        lowest_z: result.summary.min_type1_z_m,
+        steal: steal_share(steal_before, steal_ticks()),
+    })
+}
+
+/// Each step's fastest time over `runs` (µs): the computation's own cost.
+fn own_times(runs: &[Run]) -> Vec<f64> {
+    (0..runs[0].wall.len())
+        .map(|k| runs.iter().map(|r| r.wall[k]).fold(f64::INFINITY, f64::min))
+        .collect()
+}
+
+/// The table's header line.
+fn print_header() {
+    println!(
+        "{:<40} {:>5} {:>7} {:>7} {:>7} {:>7} {:>6} {:>7} {:>7} {:>7} {:>7} {:>6} {:>6} {:>8} {:>7}",
+        "scenario",
+        "steps",
+        "mean µs",
+        "p50 µs",
+        "p99 µs",
+        "max µs",
+        ">2 ms",
+        "cpu mean",
+        "cpu max",
+        "own mean",
+        "own max",
+        "misses",
+        "budget",
+        "lowest z",
+        "steal"
+    );
+}
+
+/// One line of the table over `runs` of one scenario (or of all, concatenated).
+fn print_line(name: &str, wall: &[f64], cpu: &[f64], own: &[f64], runs: &[&Run]) {
+    let t = TimeStats::of(wall);
+    let c = TimeStats::of(cpu);
+    let o = TimeStats::of(own);
+    let steal: Vec<f64> = runs.iter().filter_map(|r| r.steal).collect();
+    let steal = match (
+        steal.iter().copied().reduce(f64::min),
+        steal.iter().copied().reduce(f64::max),
+    ) {
+        (Some(lo), Some(hi)) if hi - lo >= 0.5 => format!("{lo:.0}-{hi:.0}%"),
+        (Some(lo), Some(_)) => format!("{lo:.0}%"),
+        _ => "n/a".into(),
+    };
+    println!(
+        "{:<40} {:>5} {:>7.0} {:>7.0} {:>7.0} {:>7.0} {:>6} {:>8.0} {:>7.0} {:>8.0} {:>7.0} {:>6} {:>6} {:>8.4} {:>7}",
+        name,
+        own.len(),
+        t.mean,
+        t.p50,
+        t.p99,
+        t.max,
+        wall.iter().filter(|v| **v > 2000.0).count(),
+        c.mean,
+        c.max,
+        o.mean,
+        o.max,
+        runs.iter().map(|r| r.misses).sum::<usize>(),
+        runs.iter().map(|r| r.budget).sum::<usize>(),
+        runs.iter().map(|r| r.lowest_z).fold(f64::INFINITY, f64::min),
+        steal
+    );
+}
+
 fn main() {
-    let no_stress = std::env::args().any(|a| a == "--no-stress");
+    let args = match parse_args() {
+        Ok(Some(args)) => args,
+        Ok(None) => {
+            println!("{USAGE}");
+            return;
+        }
+        Err(e) => {
+            eprintln!("control_timing: {e}\n\n{USAGE}");
+            std::process::exit(2);
+        }
+    };
     let cpus = std::thread::available_parallelism()
         .map(|n| n.get())
         .unwrap_or(1);
     let stop = Arc::new(AtomicBool::new(false));
-    let stressor = (!no_stress && cpus > 1).then(|| {
+    let stressor = (!args.no_stress && cpus > 1).then(|| {
         let stop = stop.clone();
         std::thread::spawn(move || stress(stop, 1))
     });
     let rt = make_current_thread_realtime(50, Some(0));
     println!(
-        "control thread: CPU {:?}, SCHED_FIFO {}, mlockall {}; stress load on CPU 1: {}",
+        "control thread: CPU {:?}, SCHED_FIFO {}, mlockall {}; stress load on CPU 1: {}; {} runs of each scenario",
         rt.cpu,
         rt.fifo,
         rt.locked,
-        stressor.is_some()
+        stressor.is_some(),
+        args.runs
     );
     let data = std::path::Path::new(env!("CARGO_MANIFEST_DIR")).join("../tests/data/mocap");
     let mut scenarios: Vec<Box<dyn Scenario>> = vec![Box::new(PaperScenario::new())];
@@ -81,87 +252,69 @@ fn main() {
             Err(e) => eprintln!("skipping {clip}: {e:#}"),
         }
     }
-    println!(
-        "{:<40} {:>6} {:>8} {:>8} {:>8} {:>8} {:>6} {:>8} {:>8} {:>6} {:>6} {:>8} {:>6}",
-        "scenario",
-        "steps",
-        "mean µs",
-        "p50 µs",
-        "p99 µs",
-        "max µs",
-        ">2 ms",
-        "cpu mean",
-        "cpu max",
-        "misses",
-        "budget",
-        "lowest z",
-        "steal"
-    );
-    let mut all = Vec::new();
-    let mut all_cpu = Vec::new();
-    for scenario in &scenarios {
-        let options = SimOptions {
-            duration: scenario.duration(),
-            ..Default::default()
-        };
-        let mut times = Vec::new();
-        let mut cpu = Vec::new();
-        let steal_before = steal_ticks();
-        let result = run(
-            scenario.as_ref(),
-            &options,
-            |r| {
-                times.push(r.solve_us);
-                cpu.push(r.solve_cpu_us);
-            },
-            &mut |_| {},
-        )
-        .expect("simulation runs");
-        let t = TimeStats::of(&times);
-        let c = TimeStats::of(&cpu);
-        let over = times.iter().filter(|v| **v > 2000.0).count();
-        println!(
-            "{:<40} {:>6} {:>8.0} {:>8.0} {:>8.0} {:>8.0} {:>6} {:>8.0} {:>8.0} {:>6} {:>6} {:>8.4} {:>6}",
-            scenario.name(),
-            times.len(),
-            t.mean,
-            t.p50,
-            t.p99,
-            t.max,
-            over,
-            c.mean,
-            c.max,
-            result.summary.deadline_misses,
-            result.summary.work_budget_steps,
-            result.summary.min_type1_z_m,
-            steal_share(steal_before, steal_ticks())
-        );
-        all.extend(times);
-        all_cpu.extend(cpu);
+    let mut runs: Vec<Vec<Run>> = scenarios.iter().map(|_| Vec::new()).collect();
+    for pass in 0..args.runs {
+        eprintln!("run {} of {}", pass + 1, args.runs);
+        for (scenario, done) in scenarios.iter().zip(&mut runs) {
+            match run_once(scenario.as_ref()) {
+                Ok(r) => done.push(r),
+                Err(e) => {
+                    eprintln!("control_timing: {} failed: {e:#}", scenario.name());
+                    std::process::exit(1);
+                }
+            }
+        }
     }
-    let t = TimeStats::of(&all);
-    let c = TimeStats::of(&all_cpu);
-    println!(
-        "{:<40} {:>6} {:>8.0} {:>8.0} {:>8.0} {:>8.0} {:>6} {:>8.0} {:>8.0}",
-        "all",
-        all.len(),
-        t.mean,
-        t.p50,
-        t.p99,
-        t.max,
-        all.iter().filter(|v| **v > 2000.0).count(),
-        c.mean,
-        c.max
-    );
-    println!(
-        "wall: µs per control step on the clock; cpu: the control thread's CPU time over the \
-         same step (wall minus the time it was not running); budget: steps whose QP work \
-         budget ran out; lowest z: the lowest table clearance of any test point (m; the bound \
-         is 0.15); steal: the share of the machine's CPU time its hypervisor took \
-         during the scenario"
-    );
     stop.store(true, Ordering::Relaxed);
     if let Some(h) = stressor {
         let _ = h.join();
     }
+    for (scenario, done) in scenarios.iter().zip(&runs) {
+        if done.iter().any(|r| r.plan != done[0].plan) {
+            eprintln!(
+                "control_timing: {} planned differently from one run to the next, so its \
+                 runs are not the same work and cannot be compared step by step",
+                scenario.name()
+            );
+            std::process::exit(1);
+        }
+    }
+    print_header();
+    let (mut all_wall, mut all_cpu, mut all_own, mut all_runs) =
+        (Vec::new(), Vec::new(), Vec::new(), Vec::new());
+    for (scenario, done) in scenarios.iter().zip(&runs) {
+        let wall: Vec<f64> = done.iter().flat_map(|r| r.wall.iter().copied()).collect();
+        let cpu: Vec<f64> = done.iter().flat_map(|r| r.cpu.iter().copied()).collect();
+        let own = own_times(done);
+        let refs: Vec<&Run> = done.iter().collect();
+        print_line(&scenario.name(), &wall, &cpu, &own, &refs);
+        all_wall.extend(wall);
+        all_cpu.extend(cpu);
+        all_own.extend(own);
+        all_runs.extend(refs);
+    }
+    print_line("all", &all_wall, &all_cpu, &all_own, &all_runs);
+    for (scenario, done) in scenarios.iter().zip(&runs) {
+        let own = own_times(done);
+        for (i, r) in done.iter().enumerate() {
+            for (k, w) in r.wall.iter().enumerate().filter(|(_, w)| **w > 2000.0) {
+                println!(
+                    "over 2 ms: {} step {k} in run {}: {w:.0} µs (cpu {:.0} µs), its fastest run {:.0} µs",
+                    scenario.name(),
+                    i + 1,
+                    r.cpu[k],
+                    own[k]
+                );
+            }
+        }
+    }
+    println!(
+        "steps: control steps of one run; wall (mean to >2 ms): µs per control step on the \
+         clock, over all runs; cpu: the control thread's CPU time over the same steps (wall \
+         minus the time the guest kernel ran something else); own: each step's fastest run, \
+         the computation's own cost; misses: steps longer than Ts, over all runs; budget: \
+         steps whose QP work budget ran out, over all runs; lowest z: the lowest table \
+         clearance of any test point (m; the bound is 0.15); steal: the share of the \
+         machine's CPU time its hypervisor reported taking during a run (lowest-highest)"
+    );
 }

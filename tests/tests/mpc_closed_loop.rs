@@ -117,6 +117,25 @@ fn recorded_human_motions_keep_the_constraints() {
     }
 }
 
+/// A hand reference tens of metres away, or at 1e300 m (a wrong mapping, a wild forecast),
+/// pulls the plan harder than the soft constraints' L1 price: without the reference radius
+/// the arm went 0.8 m through the table. Moved onto the 4 m sphere about the shoulder, it
+/// keeps the table within 4 mm of its bound and the case clear.
+#[test]
+fn a_reference_far_beyond_reach_does_not_pull_the_arm_through_the_table() {
+    for depth in [100.0, 1e300] {
+        let shoulder = default_shoulder() - nalgebra::Vector3::new(0.0, 0.0, depth);
+        let scenario = SampledScenario::from_csv(
+            &repo_root().join("tests/data/mocap/cmu_02_10_wash_self.csv"),
+        )
+        .unwrap()
+        .mapped_from_shoulder(1.7, shoulder, &start_pose().orientation);
+        let s = simulate(&scenario, scenario.duration());
+        print(&s);
+        assert_constraints(&s, 0.145);
+    }
+}
+
 /// Runs `seconds` of the case study and hands every `every`-th QP the SQP solved, with the
 /// solver's answer, to `check`.
 fn captured_qps(seconds: f64, every: usize) -> Vec<(QpRecord, Vec<f64>)> {

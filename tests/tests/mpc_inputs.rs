@@ -47,6 +47,15 @@ fn configurations_that_defeat_the_constraints_are_refused() {
         let cfg = paper_with(|c| c.min_manipulability = v);
         assert_eq!(refusal(cfg), Some(ConfigError::Manipulability), "bound {v}");
     }
+    // No radius would leave a far reference free to pull the arm through the table.
+    for v in [f64::NAN, f64::INFINITY, 0.0, -1.0] {
+        let cfg = paper_with(|c| c.reference_radius = v);
+        assert_eq!(
+            refusal(cfg),
+            Some(ConfigError::ReferenceRadius),
+            "radius {v}"
+        );
+    }
     let cfg = paper_with(|c| c.type1_points[0].radius = f64::INFINITY);
     assert_eq!(refusal(cfg), Some(ConfigError::TestPoints));
     let cfg = paper_with(|c| c.type2_points[1].radius = f64::INFINITY);

@@ -48,6 +48,13 @@ pub struct MpcConfig {
     pub joint_upper: Joints,
     /// Soft lower bound on the manipulability |det J| (m²); ≤ 0 drops the constraint.
     pub min_manipulability: f64,
+    /// Radius (m) of the ball around the shoulder (the origin of DH frame 1, on the base z
+    /// axis at d1) outside which a reference position is moved onto the ball's surface,
+    /// on its line to the shoulder. The pose cost pulls in proportion to the distance, and
+    /// a reference tens of metres away (a mapping error, a wild forecast) pulls harder than
+    /// the soft constraints' L1 price: the plan then goes through the table. No reference
+    /// the arm could follow is that far, so moving it changes only where the arm reaches.
+    pub reference_radius: f64,
     /// Type-1 obstacles: planes bounding free space (each tightened per test point).
     pub planes: FixedVec<HalfSpace, MAX_PLANES>,
     /// Test points kept on the free side of every plane, each with its sphere radius.
@@ -123,6 +130,10 @@ impl MpcConfig {
             joint_lower,
             joint_upper,
             min_manipulability: 1e-9,
+            // About the farthest a forecast of a followable hand gets: 1 m from the shoulder
+            // plus the forecast's fastest hand (3 m/s) over the horizon (1 s). The recorded
+            // motions' forecasts reach 3 to 4 m, and none of their plans changes.
+            reference_radius: 4.0,
             planes,
             type1_points: FixedVec::from_slice(&PAPER_TYPE1_POINTS).expect("fits"),
             ellipsoids,
@@ -208,6 +219,9 @@ impl MpcConfig {
         if !self.min_manipulability.is_finite() {
             return Err(ConfigError::Manipulability);
         }
+        if !positive(self.reference_radius) {
+            return Err(ConfigError::ReferenceRadius);
+        }
         let points_ok = self
             .type1_points
             .iter()
@@ -259,6 +273,8 @@ pub enum ConfigError {
     QpSettings,
     /// The manipulability bound is not a finite number.
     Manipulability,
+    /// The reference radius is not a positive number.
+    ReferenceRadius,
     /// A test point has a bad frame, offset or radius.
     TestPoints,
     /// More constraints per node, or checks inside the first interval, than the fixed
@@ -286,6 +302,7 @@ impl core::fmt::Display for ConfigError {
                 "QP tolerances must be finite and non-negative, and the QP iteration cap positive"
             }
             ConfigError::Manipulability => "the manipulability bound must be a finite number",
+            ConfigError::ReferenceRadius => "the reference radius must be a positive number",
             ConfigError::TestPoints => {
                 "a test point has a frame beyond 6, a negative or infinite radius, or a non-finite offset"
             }

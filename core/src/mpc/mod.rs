@@ -9,6 +9,9 @@
 //!
 //! **Cost.** Σ_{k=1..N} ‖x_e(θ_k) − x̂_k‖²_Q + w_v‖θ̇_k‖² + Σ_{k=0..N−1} w_u‖u_k‖², the pose
 //! error taken against the sign of the end-effector quaternion nearest the reference.
+//! Every reference position farther than `reference_radius` from the shoulder is first
+//! moved onto that sphere, so that no reference pulls harder than the soft constraints'
+//! L1 price.
 //! Gauss–Newton: the pose error is linearized with the analytic Jacobians, so the QP's
 //! Hessian is Σ GᵀQG-type blocks and its gradient is the exact cost gradient.
 //!
@@ -52,6 +55,7 @@ mod line_search;
 mod linearize;
 pub mod merit;
 mod node_rows;
+mod reference;
 mod slacks;
 mod warm_start;
 
@@ -355,6 +359,8 @@ impl Mpc {
             }
             return report;
         }
+        let reference = self.bounded_reference(forecast);
+        let forecast = &reference[..n];
         let buffer = &mut self.kinematics[self.current];
         let mut current_merit = merit::merit_seeing_frames(
             &self.config,
@@ -423,6 +429,17 @@ impl Mpc {
         report
     }
 
+    /// The first `horizon` forecast poses, each position kept within the configured
+    /// reference radius of the shoulder (see [`MpcConfig::reference_radius`]).
+    fn bounded_reference(&self, forecast: &[Pose]) -> Forecast {
+        let mut out = [forecast[0]; MAX_HORIZON];
+        let shoulder = reference::shoulder(&self.config.dh);
+        for (o, p) in out.iter_mut().zip(&forecast[..self.config.horizon]) {
+            *o = reference::within(p, &shoulder, self.config.reference_radius);
+        }
+        out
+    }
+
     fn finish(&self, state: &RobotState, report: &mut StepReport) {
         report.accel = self.plan[0];
         report.speed_command = state.theta_dot + self.plan[0] * self.config.ts;
@@ -438,7 +455,8 @@ impl Mpc {
         if forecast.len() < n {
             return None;
         }
-        self.build_qp(state, &forecast[..n]);
+        let reference = self.bounded_reference(forecast);
+        self.build_qp(state, &reference[..n]);
         self.lay_out_slacks(SlackSet::all(SLACKS_PER_NODE * n));
         let warm = self.working_set.clone();
         let status =

@@ -59,6 +59,10 @@ pub struct LimitsSection {
     pub theta5: [f64; 2],
     /// Lower bound on |det J|.
     pub manipulability: f64,
+    /// Radius (m) about the robot's shoulder beyond which a hand reference is moved onto
+    /// the sphere before the MPC tracks it (a far reference would pull the arm through the
+    /// soft constraints).
+    pub reference_radius: f64,
 }
 
 /// Cost weights.
@@ -198,6 +202,7 @@ impl Default for LimitsSection {
             theta4: [-std::f64::consts::PI, 0.0],
             theta5: [-2.0, 2.0],
             manipulability: 1e-9,
+            reference_radius: 4.0,
         }
     }
 }
@@ -373,6 +378,7 @@ impl LiveConfig {
         pos("limits.accel", l.accel)?;
         pos("limits.speed", l.speed)?;
         pos("limits.manipulability", l.manipulability)?;
+        pos("limits.reference_radius", l.reference_radius)?;
         for (k, r) in [("limits.theta4", l.theta4), ("limits.theta5", l.theta5)] {
             if !(r[0].is_finite() && r[1].is_finite() && r[0] < r[1]) {
                 return Err(bad(k, r, "must be [low, high] with low < high"));

@@ -74,6 +74,7 @@ pub fn mpc_config(c: &LiveConfig) -> Result<MpcConfig, ConfigError> {
         joint_lower,
         joint_upper,
         min_manipulability: c.limits.manipulability,
+        reference_radius: c.limits.reference_radius,
         planes,
         type1_points: points("type1_points", &c.type1_points)?,
         ellipsoids,
@@ -122,6 +123,7 @@ mod tests {
         assert_eq!(a.joint_lower, b.joint_lower);
         assert_eq!(a.joint_upper, b.joint_upper);
         assert_eq!(a.min_manipulability, b.min_manipulability);
+        assert_eq!(a.reference_radius, b.reference_radius);
         assert_eq!(a.planes, b.planes);
         assert_eq!(a.type1_points, b.type1_points);
         assert_eq!(a.ellipsoids, b.ellipsoids);

@@ -64,7 +64,7 @@ pub struct LogRow<'a> {
     pub ref_z: Option<f64>,
     /// The reference's δ.
     pub ref_delta: Option<f64>,
-    /// |det J| (m²).
+    /// |det J| (m³).
     pub det_j: Option<f64>,
     /// Largest slack of the plan.
     pub slack: Option<f64>,

@@ -67,6 +67,8 @@ pub struct SimulatedUr5 {
     q: Joints,
     qd: Joints,
     qdd: Joints,
+    /// Largest |qddᵢ| over the substeps of the last `advance` (rad/s²).
+    peak_accel: f64,
     mode: Mode,
 }
 
@@ -86,6 +88,7 @@ impl SimulatedUr5 {
             q: q0,
             qd: Joints::zeros(),
             qdd: Joints::zeros(),
+            peak_accel: 0.0,
             mode: Mode::Stop {
                 accel: config.max_accel,
             },
@@ -140,9 +143,11 @@ impl SimulatedUr5 {
         }
         let h = self.config.substep_s;
         let mut left = dt;
+        self.peak_accel = 0.0;
         while left > 1e-12 {
             let step = if left < h { left } else { h };
             self.substep(step);
+            self.peak_accel = self.peak_accel.max(self.qdd.amax());
             left -= step;
         }
     }
@@ -160,6 +165,11 @@ impl SimulatedUr5 {
     /// Joint accelerations (rad/s²) during the last substep.
     pub fn qdd(&self) -> Joints {
         self.qdd
+    }
+
+    /// Largest |θ̈ᵢ| of any joint in any substep of the last `advance` (rad/s²).
+    pub fn peak_accel(&self) -> f64 {
+        self.peak_accel
     }
 
     /// True when the arm is stopping (after `stopj`) rather than following a speed target.
@@ -216,8 +226,11 @@ pub trait Plant {
     fn q(&self) -> Joints;
     /// Joint speeds (rad/s).
     fn qd(&self) -> Joints;
-    /// Joint accelerations (rad/s²) over the last advance.
+    /// Joint accelerations (rad/s²) at the end of the last advance.
     fn qdd(&self) -> Joints;
+    /// Largest |θ̈ᵢ| of any joint during the last advance (rad/s²), as finely as the arm
+    /// is observed.
+    fn peak_accel(&self) -> f64;
     /// Follow the joint speeds `qd` (rad/s) with accelerations up to `accel` (rad/s²).
     fn speedj(&mut self, qd: Joints, accel: f64);
     /// Let `dt` seconds pass.
@@ -238,6 +251,9 @@ impl Plant for SimulatedUr5 {
     }
     fn qdd(&self) -> Joints {
         Self::qdd(self)
+    }
+    fn peak_accel(&self) -> f64 {
+        Self::peak_accel(self)
     }
     fn speedj(&mut self, qd: Joints, accel: f64) {
         Self::speedj(self, qd, accel)

@@ -33,8 +33,9 @@ pub fn start_pose() -> Pose {
 
 /// The paper's pick-and-place, rebuilt: from the start pose the hand reaches a bottle on
 /// the table at A = (−0.45, 0.30) beside the computer case, grasps it (the hand goes down
-/// to 6 cm, below the 0.15 m table bound, for about 9 s per cycle), lifts it, carries it
-/// over the case (through the case's ellipsoid) to B = (0.45, 0.30), places it, carries
+/// to 6 cm, below the 0.15 m table bound for 8.5 s at the bottle and 5.5 s at the place
+/// point in each cycle), lifts it, carries it over the case (the reference inside the
+/// case's ellipsoid for 3.7 s of each 6 s carry) to B = (0.45, 0.30), places it, carries
 /// the hand back over the case and repeats. The tool keeps pointing down.
 pub struct PaperScenario {
     waypoints: Vec<(f64, Vec3)>,

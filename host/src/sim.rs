@@ -96,7 +96,7 @@ pub struct StepRecord {
     pub ref_z: f64,
     /// δ the end effector would have under perfect tracking.
     pub ref_delta: f64,
-    /// |det J| (m²).
+    /// |det J| (m³).
     pub det_j: f64,
     /// Largest slack of the plan.
     pub slack: f64,
@@ -224,7 +224,7 @@ pub struct Summary {
     pub min_type1_z_m: f64,
     /// Lowest δ of any Type-2 test point.
     pub min_type2_delta: f64,
-    /// Lowest |det J| (m²).
+    /// Lowest |det J| (m³).
     pub min_det_j: f64,
     /// Highest |θ̇| of any joint (rad/s).
     pub max_joint_speed: f64,
@@ -428,7 +428,7 @@ pub fn run(
         let dt = ts / sub as f64;
         for _ in 0..sub {
             plant.advance(dt);
-            plant_accel_max = plant_accel_max.max(plant.qdd().amax());
+            plant_accel_max = plant_accel_max.max(plant.peak_accel());
             let q = plant.q();
             let qd = plant.qd();
             let f = arm.frames(&q);
@@ -505,8 +505,9 @@ pub fn run(
         summary.tracking_rmse_pos_m = Some((se_pos / n_track as f64).sqrt());
         summary.tracking_rmse_rot_deg = Some((se_rot / n_track as f64).sqrt());
     }
-    if steps > 0 {
-        summary.tracking_rmse_pos_all_m = (se_pos_all / steps as f64).sqrt();
+    if !log.is_empty() {
+        // Over the steps run: an interrupted run has fewer than it planned.
+        summary.tracking_rmse_pos_all_m = (se_pos_all / log.len() as f64).sqrt();
     }
     let worst = |prefix: &str| {
         cons.iter()

@@ -101,6 +101,10 @@ impl Plant for EmulatedArm {
     fn qdd(&self) -> Joints {
         self.qdd
     }
+    fn peak_accel(&self) -> f64 {
+        // Only the state at the end of each advance is seen.
+        self.qdd.amax()
+    }
     fn speedj(&mut self, qd: Joints, accel: f64) {
         if let Err(e) = self.client.speedj(qd, accel, self.hold) {
             self.send_errors += 1;

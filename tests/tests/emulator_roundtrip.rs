@@ -197,7 +197,7 @@ fn mpc_through_the_ur_client_against_the_emulator_keeps_the_papers_constraints()
         figures.min_type2_delta, sim.min_type2_delta
     );
     println!(
-        "lowest |det J| (m²)   {:>9.3e}   {:>14.3e}   ≥ {:.0e}",
+        "lowest |det J| (m³)   {:>9.3e}   {:>14.3e}   ≥ {:.0e}",
         figures.min_det_j, sim.min_det_j, cfg.min_manipulability
     );
     println!(

@@ -30,10 +30,10 @@ pub fn has_ur_layout(dh: &DhTable) -> bool {
 /// det J and its gradient at one configuration.
 #[derive(Clone, Copy, Debug, PartialEq)]
 pub struct Manipulability {
-    /// det J(θ) of the geometric Jacobian, signed (m², three rows being linear velocities);
+    /// det J(θ) of the geometric Jacobian, signed (m³, three rows being linear velocities);
     /// the manipulability measure is its absolute value.
     pub det: f64,
-    /// ∂(det J)/∂θ (m²/rad).
+    /// ∂(det J)/∂θ (m³/rad).
     pub gradient: Joints,
 }
 

@@ -46,7 +46,7 @@ pub struct MpcConfig {
     pub joint_lower: Joints,
     /// Soft upper joint limits (rad); +∞ for none.
     pub joint_upper: Joints,
-    /// Soft lower bound on the manipulability |det J| (m²); ≤ 0 drops the constraint.
+    /// Soft lower bound on the manipulability |det J| (m³); ≤ 0 drops the constraint.
     pub min_manipulability: f64,
     /// Radius (m) of the ball around the shoulder (the origin of DH frame 1, on the base z
     /// axis at d1) outside which a reference position is moved onto the ball's surface,

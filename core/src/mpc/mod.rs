@@ -22,7 +22,7 @@
 //! before the next plan: a test point swinging along an arc between two nodes that meet a
 //! bound can dip past it in between (these rows reach u₀ only, with node 1's slack; they
 //! sit after the node rows). Softening uses two slack variables per node, one for the
-//! joint rows (rad, rad/s) and one for the Cartesian rows (m, δ, m²), with an exact L1
+//! joint rows (rad, rad/s) and one for the Cartesian rows (m, δ, m³), with an exact L1
 //! penalty plus a small quadratic one: whenever a plan meeting every constraint exists, the
 //! optimum meets them exactly; otherwise it violates them as little as the penalty allows.
 //! One slack per group and node (rather than per row) keeps the QP at 8N variables, and

@@ -363,7 +363,7 @@ fn write_plots(dir: &Path, log: &[StepRecord], options: &SimOptions) -> Result<(
                 bounds: vec![cfg.joint_lower[4], cfg.joint_upper[4]],
             },
             Panel {
-                title: "manipulability |det J| (m²)".into(),
+                title: "manipulability |det J| (m³)".into(),
                 series: vec![Series {
                     label: "|det J|".into(),
                     values: &det,

@@ -1,0 +1,85 @@
+//! `sim::run`'s summary and log against figures recomputed from the log itself: an
+//! interrupted run's all-steps RMSE is over the steps it ran, and each step's plant
+//! acceleration is the largest of all its substeps, not of the ones the constraints are
+//! checked at.
+
+use std::sync::atomic::{AtomicBool, Ordering};
+use std::sync::Arc;
+use teleop_core::types::Joints;
+use teleop_host::plant::{PlantConfig, SimulatedUr5};
+use teleop_host::scenario::{start_joints, PaperScenario, Scenario};
+use teleop_host::sim::{run, SimOptions};
+
+#[test]
+fn an_interrupted_runs_all_steps_rmse_is_over_the_steps_it_ran() {
+    let stop = Arc::new(AtomicBool::new(false));
+    let options = SimOptions {
+        duration: 60.0,
+        stop: Some(stop.clone()),
+        ..Default::default()
+    };
+    let mut squares = Vec::new();
+    let result = run(
+        &PaperScenario::new(),
+        &options,
+        |r| {
+            let e: f64 = (0..3).map(|i| (r.ee[i] - r.reference[i]).powi(2)).sum();
+            squares.push(e);
+            if squares.len() == 150 {
+                stop.store(true, Ordering::Relaxed);
+            }
+        },
+        &mut |_| {},
+    )
+    .unwrap();
+    let s = &result.summary;
+    assert!(s.interrupted);
+    assert_eq!(s.steps, 150);
+    let rmse = (squares.iter().sum::<f64>() / squares.len() as f64).sqrt();
+    assert!(
+        (s.tracking_rmse_pos_all_m - rmse).abs() <= 1e-9 * rmse,
+        "summary {} vs log {rmse}",
+        s.tracking_rmse_pos_all_m
+    );
+}
+
+#[test]
+fn the_logged_plant_acceleration_is_the_peak_over_every_substep() {
+    let options = SimOptions {
+        duration: PaperScenario::new().duration().min(30.0),
+        ..Default::default()
+    };
+    let mut logged = Vec::new();
+    let mut commands = Vec::new();
+    run(
+        &PaperScenario::new(),
+        &options,
+        |r| {
+            logged.push(r.plant_accel_max);
+            commands.push(r.u);
+        },
+        &mut |_| {},
+    )
+    .unwrap();
+    // Replay the same speed commands on a plant advanced 1 ms at a time and take the
+    // peak of every millisecond.
+    let mut plant = SimulatedUr5::new(PlantConfig::default(), start_joints());
+    let ts = options.mpc.ts;
+    let mut under = 0;
+    for (k, u) in commands.iter().enumerate() {
+        let target = plant.qd() + Joints::from(*u) * ts;
+        plant.speedj(target, options.mpc.accel_limit);
+        let mut peak = 0.0f64;
+        for _ in 0..100 {
+            plant.advance(0.001);
+            peak = peak.max(plant.qdd().amax());
+        }
+        if logged[k] < peak - 1e-9 {
+            under += 1;
+        }
+    }
+    assert_eq!(
+        under, 0,
+        "steps whose logged peak is below the substeps' peak"
+    );
+}

@@ -218,6 +218,14 @@ pub struct Summary {
     pub tracking_rmse_rot_deg: Option<f64>,
     /// Steps that entered the RMSE.
     pub tracking_steps: usize,
+    /// Position RMSE (m) over every step whose reference itself meets the table and case
+    /// constraints, without the window of `tracking_rmse_pos_m` (so including the steps
+    /// in which the arm catches up after an infeasible stretch); `None` when none does.
+    pub tracking_rmse_pos_feasible_m: Option<f64>,
+    /// Orientation RMSE (deg) over the same steps.
+    pub tracking_rmse_rot_feasible_deg: Option<f64>,
+    /// Steps whose reference meets the table and case constraints.
+    pub feasible_steps: usize,
     /// Position RMSE (m) over all steps, feasible or not.
     pub tracking_rmse_pos_all_m: f64,
     /// Lowest z of any Type-1 test point (m), checked several times per step.
@@ -499,6 +507,15 @@ pub fn run(
     };
     summary.solve_us = TimeStats::of(&times);
     summary.solve_cpu_us = TimeStats::of(&cpu_times);
+    let feasible: Vec<_> = tracking.iter().filter(|s| s.0).collect();
+    summary.feasible_steps = feasible.len();
+    if !feasible.is_empty() {
+        let n = feasible.len() as f64;
+        let pos = feasible.iter().map(|s| s.1).sum::<f64>() / n;
+        let rot = feasible.iter().map(|s| s.2).sum::<f64>() / n;
+        summary.tracking_rmse_pos_feasible_m = Some(pos.sqrt());
+        summary.tracking_rmse_rot_feasible_deg = Some(rot.sqrt());
+    }
     let (se_pos, se_rot, n_track) = feasible_tracking(&tracking, cfg.horizon);
     summary.tracking_steps = n_track;
     if n_track > 0 {

@@ -90,6 +90,19 @@ fn paper_case_study_tracks_and_keeps_every_constraint() {
     );
     assert!(pos <= 0.02, "position RMSE {pos}");
     assert!(rot <= 2.0, "orientation RMSE {rot}");
+    // Also over every step of feasible reference, the catching up included.
+    let (pos, rot) = (
+        s.tracking_rmse_pos_feasible_m.unwrap(),
+        s.tracking_rmse_rot_feasible_deg.unwrap(),
+    );
+    println!(
+        "paper: over all {} steps of feasible reference {:.1} mm / {:.2}°",
+        s.feasible_steps,
+        pos * 1e3,
+        rot
+    );
+    assert!(pos <= 0.02, "position RMSE, every feasible step {pos}");
+    assert!(rot <= 2.0, "orientation RMSE, every feasible step {rot}");
 }
 
 fn mocap(name: &str) -> SampledScenario {

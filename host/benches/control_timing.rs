@@ -3,20 +3,26 @@
 //! while CPU 1 runs a CPU-and-memory stress load. Prints, per scenario, the mean, median,
 //! 99th percentile and maximum of the MPC computation per control step and the deadline
 //! misses (steps longer than Ts = 100 ms) and steps over 2 ms; beside them the control
-//! thread's CPU time per step and the hypervisor's steal during each scenario, which tell
-//! the computation's own worst case from the machine's interruptions, and the lowest table
-//! clearance the timed closed loop kept (so that no figure is bought with safety).
+//! thread's CPU time per step and the hypervisor's steal during each scenario, and the
+//! lowest table clearance the timed closed loop kept (so that no figure is bought with
+//! safety).
 //!
-//! Every scenario is run several times (`--runs`, default 5), the scenarios taking turns.
-//! The plans are the same to the bit in every run, so each control step does the same work
-//! each time: the step's fastest run is the computation's own cost, and the columns over all
-//! runs show what the machine added to it (a virtual machine's host can stop a vCPU for
-//! milliseconds without the guest seeing any steal).
+//! Every scenario is run several times (`--runs`, default 5), the scenarios taking turns,
+//! with a pause between runs so that the kernel never throttles the real-time thread. The
+//! plans are the same to the bit in every run, which is checked, so each control step
+//! does the same work each time; each step's fastest run (`own`) bounds the computation's
+//! cost from below, and every step over 2 ms is listed beside it.
 //!
-//! `cargo bench -p teleop-host --bench control_timing [-- --no-stress] [-- --runs R]`
+//! By default the steps run back to back, with caches and branch predictors warm from the
+//! step before. `--paced` runs one step every Ts of wall time, as `teleop run` does: the
+//! thread sleeps in between and the next step starts cold, which on a virtual machine
+//! costs about twice the time.
+//!
+//! `cargo bench -p teleop-host --bench control_timing [-- --no-stress] [--runs R] [--paced]`
 
 use std::sync::atomic::{AtomicBool, Ordering};
 use std::sync::Arc;
+use std::time::{Duration, Instant};
 use teleop_host::cli::sim::default_shoulder;
 use teleop_host::live::rt::{make_current_thread_realtime, pin_current_thread, steal_ticks};
 use teleop_host::scenario::{start_pose, PaperScenario, SampledScenario, Scenario};
@@ -58,27 +64,35 @@ struct Args {
     no_stress: bool,
     /// Times each scenario is run.
     runs: usize,
+    /// One control step every Ts of wall time, as the live loop runs, instead of back to
+    /// back.
+    paced: bool,
 }
 
 const USAGE: &str = "\
 usage: cargo bench -p teleop-host --bench control_timing [-- OPTIONS]
 
   --no-stress   leave CPU 1 idle (a quiet run) instead of running the stress load on it
-  --runs R      run every scenario R times, the scenarios taking turns (default 5, 1..=100);
-                a step's fastest run is the computation's own cost (the `own` columns)
+  --runs R      run every scenario R times, the scenarios taking turns (default 5, or 1
+                with --paced; 1..=100); the `own` columns take each step's fastest run
+  --paced       one control step every Ts (100 ms) of wall time, as `teleop run` steps,
+                instead of back to back: the caches and predictors go cold in between, as
+                they do live (1300 steps take 130 s a run)
   --help        this text";
 
 /// Parses the arguments after `--`; `--bench`, which cargo adds, is ignored.
 fn parse_args() -> Result<Option<Args>, String> {
     let mut args = Args {
         no_stress: false,
-        runs: 5,
+        runs: 0,
+        paced: false,
     };
     let mut it = std::env::args().skip(1);
     while let Some(a) = it.next() {
         match a.as_str() {
             "--bench" => {}
             "--no-stress" => args.no_stress = true,
+            "--paced" => args.paced = true,
             "--runs" => {
                 let v = it.next().ok_or("--runs needs a number")?;
                 args.runs = v
@@ -92,6 +106,9 @@ fn parse_args() -> Result<Option<Args>, String> {
             "-h" | "--help" => return Ok(None),
             other => return Err(format!("unknown argument '{other}'")),
         }
+    }
+    if args.runs == 0 {
+        args.runs = if args.paced { 1 } else { 5 };
     }
     Ok(Some(args))
 }
@@ -114,14 +131,17 @@ struct Run {
     steal: Option<f64>,
 }
 
-/// Runs `scenario` once in closed loop, timing every control step.
-fn run_once(scenario: &dyn Scenario) -> anyhow::Result<Run> {
+/// Runs `scenario` once in closed loop, timing every control step; `paced`: a step every
+/// Ts of wall time (the wait is outside the timed region).
+fn run_once(scenario: &dyn Scenario, paced: bool) -> anyhow::Result<Run> {
     let options = SimOptions {
         duration: scenario.duration(),
         ..Default::default()
     };
     let (mut wall, mut cpu, mut plan) = (Vec::new(), Vec::new(), Vec::new());
     let steal_before = steal_ticks();
+    let ts = Duration::from_secs_f64(options.mpc.ts);
+    let mut next = Instant::now() + ts;
     let result = run(
         scenario,
         &options,
@@ -129,6 +149,10 @@ fn run_once(scenario: &dyn Scenario) -> anyhow::Result<Run> {
             wall.push(r.solve_us);
             cpu.push(r.solve_cpu_us);
             plan.push(r.u.map(f64::to_bits));
+            if paced {
+                std::thread::sleep(next.saturating_duration_since(Instant::now()));
+                next += ts;
+            }
         },
         &mut |_| {},
     )?;
@@ -228,12 +252,17 @@ fn main() {
     });
     let rt = make_current_thread_realtime(50, Some(0));
     println!(
-        "control thread: CPU {:?}, SCHED_FIFO {}, mlockall {}; stress load on CPU 1: {}; {} runs of each scenario",
+        "control thread: CPU {:?}, SCHED_FIFO {}, mlockall {}; stress load on CPU 1: {}; {} runs of each scenario, {}",
         rt.cpu,
         rt.fifo,
         rt.locked,
         stressor.is_some(),
-        args.runs
+        args.runs,
+        if args.paced {
+            "a step every Ts as live"
+        } else {
+            "steps back to back"
+        }
     );
     let data = std::path::Path::new(env!("CARGO_MANIFEST_DIR")).join("../tests/data/mocap");
     let mut scenarios: Vec<Box<dyn Scenario>> = vec![Box::new(PaperScenario::new())];
@@ -256,13 +285,16 @@ fn main() {
     for pass in 0..args.runs {
         eprintln!("run {} of {}", pass + 1, args.runs);
         for (scenario, done) in scenarios.iter().zip(&mut runs) {
-            match run_once(scenario.as_ref()) {
+            match run_once(scenario.as_ref(), args.paced) {
                 Ok(r) => done.push(r),
                 Err(e) => {
                     eprintln!("control_timing: {} failed: {e:#}", scenario.name());
                     std::process::exit(1);
                 }
             }
+            // A real-time thread busy for most of a second is throttled by the kernel
+            // (sched_rt_runtime_us): a pause keeps that stall out of the figures.
+            std::thread::sleep(Duration::from_millis(100));
         }
     }
     stop.store(true, Ordering::Relaxed);
@@ -311,8 +343,9 @@ fn main() {
     println!(
         "steps: control steps of one run; wall (mean to >2 ms): µs per control step on the \
          clock, over all runs; cpu: the control thread's CPU time over the same steps (wall \
-         minus the time the guest kernel ran something else); own: each step's fastest run, \
-         the computation's own cost; misses: steps longer than Ts, over all runs; budget: \
+         minus the time the guest kernel ran something else, interrupts included); own: \
+         each step's fastest run, a lower bound on the computation's cost that falls as \
+         runs are added; misses: steps longer than Ts, over all runs; budget: \
          steps whose QP work budget ran out, over all runs; lowest z: the lowest table \
          clearance of any test point (m; the bound is 0.15); steal: the share of the \
          machine's CPU time its hypervisor reported taking during a run (lowest-highest)"

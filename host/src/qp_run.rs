@@ -75,6 +75,8 @@ pub fn solve_record<const N: usize, const M: usize>(
     let mut best = f64::INFINITY;
     let mut status = Status::Unsolved;
     for _ in 0..repeat.max(1) {
+        // Each repeat validates the problem again, as the first solve of a new one does.
+        let _ = solver.problem_mut();
         let start = Instant::now();
         status = solver.solve(settings, warm);
         best = best.min(start.elapsed().as_secs_f64() * 1e6);

@@ -9,7 +9,7 @@
 //!
 //! Every scenario is run several times (`--runs`, default 5), the scenarios taking turns,
 //! with a pause between runs so that the kernel never throttles the real-time thread. The
-//! plans are the same to the bit in every run, which is checked, so each control step
+//! commands are the same to the bit in every run, which is checked, so each control step
 //! does the same work each time; each step's fastest run (`own`) bounds the computation's
 //! cost from below, and every step over 2 ms is listed beside it.
 //!
@@ -57,6 +57,9 @@ fn steal_share(before: Option<(u64, u64)>, after: Option<(u64, u64)>) -> Option<
         _ => None,
     }
 }
+
+/// The CPU the control thread is pinned to (the stress load takes CPU 1).
+const CONTROL_CPU: usize = 0;
 
 /// What the command line asks for.
 struct Args {
@@ -119,7 +122,8 @@ struct Run {
     wall: Vec<f64>,
     /// The control thread's CPU time over each step (µs).
     cpu: Vec<f64>,
-    /// The joint accelerations commanded at each step, as bits: the plan's fingerprint.
+    /// The joint accelerations commanded at each step, as bits: with the same commands
+    /// the closed loop, and so every step's problem, is the same.
     plan: Vec<[u64; 6]>,
     /// Steps longer than Ts.
     misses: usize,
@@ -139,7 +143,7 @@ fn run_once(scenario: &dyn Scenario, paced: bool) -> anyhow::Result<Run> {
         ..Default::default()
     };
     let (mut wall, mut cpu, mut plan) = (Vec::new(), Vec::new(), Vec::new());
-    let steal_before = steal_ticks();
+    let steal_before = steal_ticks(CONTROL_CPU);
     let ts = Duration::from_secs_f64(options.mpc.ts);
     let mut next = Instant::now() + ts;
     let result = run(
@@ -163,7 +167,7 @@ fn run_once(scenario: &dyn Scenario, paced: bool) -> anyhow::Result<Run> {
         misses: result.summary.deadline_misses,
         budget: result.summary.work_budget_steps,
         lowest_z: result.summary.min_type1_z_m,
-        steal: steal_share(steal_before, steal_ticks()),
+        steal: steal_share(steal_before, steal_ticks(CONTROL_CPU)),
     })
 }
 
@@ -250,7 +254,7 @@ fn main() {
         let stop = stop.clone();
         std::thread::spawn(move || stress(stop, 1))
     });
-    let rt = make_current_thread_realtime(50, Some(0));
+    let rt = make_current_thread_realtime(50, Some(CONTROL_CPU));
     println!(
         "control thread: CPU {:?}, SCHED_FIFO {}, mlockall {}; stress load on CPU 1: {}; {} runs of each scenario, {}",
         rt.cpu,
@@ -304,8 +308,8 @@ fn main() {
     for (scenario, done) in scenarios.iter().zip(&runs) {
         if done.iter().any(|r| r.plan != done[0].plan) {
             eprintln!(
-                "control_timing: {} planned differently from one run to the next, so its \
-                 runs are not the same work and cannot be compared step by step",
+                "control_timing: {} commanded differently from one run to the next, so \
+                 its runs are not the same work and cannot be compared step by step",
                 scenario.name()
             );
             std::process::exit(1);
@@ -347,7 +351,8 @@ fn main() {
          each step's fastest run, a lower bound on the computation's cost that falls as \
          runs are added; misses: steps longer than Ts, over all runs; budget: \
          steps whose QP work budget ran out, over all runs; lowest z: the lowest table \
-         clearance of any test point (m; the bound is 0.15); steal: the share of the \
-         machine's CPU time its hypervisor reported taking during a run (lowest-highest)"
+         clearance of any test point (m; the bound is 0.15); steal: the share of CPU \
+         0's time its hypervisor reported taking during a run, in whole clock ticks \
+         (lowest-highest)"
     );
 }

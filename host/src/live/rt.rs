@@ -117,13 +117,17 @@ pub fn thread_cpu_time() -> Option<std::time::Duration> {
     }
 }
 
-/// Time the machine's CPUs spent stolen by the hypervisor since boot (the `steal` column
-/// of `/proc/stat`, Linux), as a fraction-ready pair (steal, total) of clock ticks.
-pub fn steal_ticks() -> Option<(u64, u64)> {
+/// Time CPU `cpu` spent stolen by the hypervisor since boot (the `steal` column of its
+/// `cpuN` line in `/proc/stat`, Linux), as a fraction-ready pair (steal, total) of clock
+/// ticks; `guest` and `guest_nice`, which `user` and `nice` already count, are left out
+/// of the total.
+pub fn steal_ticks(cpu: usize) -> Option<(u64, u64)> {
     let stat = std::fs::read_to_string("/proc/stat").ok()?;
-    let cpu = stat.lines().next()?.strip_prefix("cpu ")?;
-    let ticks: Vec<u64> = cpu
+    let label = format!("cpu{cpu} ");
+    let line = stat.lines().find_map(|l| l.strip_prefix(label.as_str()))?;
+    let ticks: Vec<u64> = line
         .split_whitespace()
+        .take(8)
         .filter_map(|v| v.parse().ok())
         .collect();
     let steal = *ticks.get(7)?;

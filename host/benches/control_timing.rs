@@ -22,7 +22,7 @@
 
 use std::sync::atomic::{AtomicBool, Ordering};
 use std::sync::Arc;
-use std::time::{Duration, Instant};
+use std::time::Duration;
 use teleop_host::cli::sim::default_shoulder;
 use teleop_host::live::rt::{make_current_thread_realtime, pin_current_thread, steal_ticks};
 use teleop_host::scenario::{start_pose, PaperScenario, SampledScenario, Scenario};
@@ -70,6 +70,8 @@ struct Args {
     /// One control step every Ts of wall time, as the live loop runs, instead of back to
     /// back.
     paced: bool,
+    /// Rehearse each step shortly before it, as the live loop does.
+    rehearse: bool,
 }
 
 const USAGE: &str = "\
@@ -81,6 +83,8 @@ usage: cargo bench -p teleop-host --bench control_timing [-- OPTIONS]
   --paced       one control step every Ts (100 ms) of wall time, as `teleop run` steps,
                 instead of back to back: the caches and predictors go cold in between, as
                 they do live (1300 steps take 130 s a run)
+  --rehearse    rehearse every step 3 ms before it on the last state, untimed, as
+                `teleop run` does, so that it starts warm
   --help        this text";
 
 /// Parses the arguments after `--`; `--bench`, which cargo adds, is ignored.
@@ -89,6 +93,7 @@ fn parse_args() -> Result<Option<Args>, String> {
         no_stress: false,
         runs: 0,
         paced: false,
+        rehearse: false,
     };
     let mut it = std::env::args().skip(1);
     while let Some(a) = it.next() {
@@ -96,6 +101,7 @@ fn parse_args() -> Result<Option<Args>, String> {
             "--bench" => {}
             "--no-stress" => args.no_stress = true,
             "--paced" => args.paced = true,
+            "--rehearse" => args.rehearse = true,
             "--runs" => {
                 let v = it.next().ok_or("--runs needs a number")?;
                 args.runs = v
@@ -135,17 +141,17 @@ struct Run {
     steal: Option<f64>,
 }
 
-/// Runs `scenario` once in closed loop, timing every control step; `paced`: a step every
-/// Ts of wall time (the wait is outside the timed region).
-fn run_once(scenario: &dyn Scenario, paced: bool) -> anyhow::Result<Run> {
+/// Runs `scenario` once in closed loop, timing every control step, paced and rehearsed as
+/// `args` ask.
+fn run_once(scenario: &dyn Scenario, args: &Args) -> anyhow::Result<Run> {
     let options = SimOptions {
         duration: scenario.duration(),
+        paced: args.paced,
+        rehearse: args.rehearse,
         ..Default::default()
     };
     let (mut wall, mut cpu, mut plan) = (Vec::new(), Vec::new(), Vec::new());
     let steal_before = steal_ticks(CONTROL_CPU);
-    let ts = Duration::from_secs_f64(options.mpc.ts);
-    let mut next = Instant::now() + ts;
     let result = run(
         scenario,
         &options,
@@ -153,10 +159,6 @@ fn run_once(scenario: &dyn Scenario, paced: bool) -> anyhow::Result<Run> {
             wall.push(r.solve_us);
             cpu.push(r.solve_cpu_us);
             plan.push(r.u.map(f64::to_bits));
-            if paced {
-                std::thread::sleep(next.saturating_duration_since(Instant::now()));
-                next += ts;
-            }
         },
         &mut |_| {},
     )?;
@@ -262,10 +264,11 @@ fn main() {
         rt.locked,
         stressor.is_some(),
         args.runs,
-        if args.paced {
-            "a step every Ts as live"
-        } else {
-            "steps back to back"
+        match (args.paced, args.rehearse) {
+            (true, true) => "a step every Ts as live, each rehearsed 3 ms before",
+            (true, false) => "a step every Ts, not rehearsed",
+            (false, true) => "steps back to back, each rehearsed first",
+            (false, false) => "steps back to back",
         }
     );
     let data = std::path::Path::new(env!("CARGO_MANIFEST_DIR")).join("../tests/data/mocap");
@@ -289,7 +292,7 @@ fn main() {
     for pass in 0..args.runs {
         eprintln!("run {} of {}", pass + 1, args.runs);
         for (scenario, done) in scenarios.iter().zip(&mut runs) {
-            match run_once(scenario.as_ref(), args.paced) {
+            match run_once(scenario.as_ref(), &args) {
                 Ok(r) => done.push(r),
                 Err(e) => {
                     eprintln!("control_timing: {} failed: {e:#}", scenario.name());

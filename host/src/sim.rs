@@ -32,6 +32,14 @@ pub struct SimOptions {
     /// Set (e.g. from Ctrl-C) to end the run after the current step; the results then
     /// cover the steps done.
     pub stop: Option<Arc<AtomicBool>>,
+    /// Before every step after the first, rehearse the previous step's computation on its
+    /// state and forecast ([`Mpc::rehearse`], untimed), as `teleop run` does shortly before
+    /// each sample; the plans are the same with or without it.
+    pub rehearse: bool,
+    /// One step every Ts of wall time, as `teleop run` steps (the thread sleeps in between,
+    /// and a rehearsal runs [`REHEARSAL_LEAD`](crate::live::REHEARSAL_LEAD) before each step), instead of as fast as the
+    /// CPU allows. For timing the arm in process; the emulated arm keeps wall time itself.
+    pub paced: bool,
 }
 
 /// Where the simulated UR5 of a simulation runs.
@@ -67,6 +75,8 @@ impl Default for SimOptions {
             plant: PlantConfig::default(),
             arm: SimArm::InProcess,
             stop: None,
+            rehearse: false,
+            paced: false,
         }
     }
 }
@@ -352,6 +362,9 @@ pub fn run(
     // Per step: was the reference feasible, and the squared position and angle errors.
     let mut tracking: Vec<(bool, f64, f64)> = Vec::with_capacity(reserved);
     let sub = options.checks_per_step.max(1);
+    // The last step's state and forecast, for the next rehearsal.
+    let mut rehearsal: Option<(RobotState, [Pose; MAX_HORIZON])> = None;
+    let mut next_step = Instant::now();
     for step in 0..steps {
         if options
             .stop
@@ -366,9 +379,28 @@ pub fn run(
             theta: plant.q(),
             theta_dot: plant.qd(),
         };
+        let period = std::time::Duration::from_secs_f64(ts);
+        if options.paced && step > 0 {
+            let before = next_step
+                .checked_sub(crate::live::REHEARSAL_LEAD)
+                .unwrap_or(next_step);
+            std::thread::sleep(before.saturating_duration_since(Instant::now()));
+        }
+        if options.rehearse {
+            if let Some((s, f)) = &rehearsal {
+                mpc.rehearse(s, &f[..cfg.horizon]);
+            }
+        }
+        if options.paced {
+            std::thread::sleep(next_step.saturating_duration_since(Instant::now()));
+            next_step = next_step.max(Instant::now()) + period;
+        }
         let reference = scenario.pose(t);
         predictor.observe(t, &reference);
         predictor.forecast(ts, &mut forecast[..cfg.horizon]);
+        if options.rehearse {
+            rehearsal = Some((state, forecast));
+        }
         let cpu_started = thread_cpu_time();
         let started = Instant::now();
         let report = mpc.step_observed(&state, &forecast[..cfg.horizon], on_qp);

@@ -446,3 +446,68 @@ fn deadline_miss_sends_the_previous_plans_next_input_and_is_logged() {
         "{cmds:?}"
     );
 }
+
+/// TEST STAND-IN that records the order of its steps and rehearsals.
+struct Recording {
+    events: Arc<Mutex<Vec<char>>>,
+}
+
+impl Controller for Recording {
+    fn step(&mut self, _s: &RobotState, _f: &[HandPose]) -> Result<SpeedPlan, ControlError> {
+        self.events.lock().unwrap().push('S');
+        Ok(SpeedPlan {
+            now: Joints::zeros(),
+            next: Joints::zeros(),
+        })
+    }
+    fn rehearse(&mut self) {
+        self.events.lock().unwrap().push('R');
+    }
+}
+
+/// The loop rehearses once between every two samples (a little before the second), so
+/// that each sample starts warm.
+#[test]
+fn the_loop_rehearses_once_before_every_sample() {
+    let emu = Emulator::start(EmulatorConfig {
+        version: ControllerVersion::new(5, 9),
+        ephemeral: true,
+        ..EmulatorConfig::default()
+    })
+    .unwrap();
+    let p = emu.ports();
+    let client = ReconnectingClient::new(ClientConfig {
+        secondary_port: p.secondary,
+        realtime_port: p.realtime,
+        rtde_port: p.rtde.unwrap(),
+        ..ClientConfig::new("127.0.0.1")
+    });
+    let mut config = LiveConfig::default();
+    config.control.ts = 0.02;
+    config.watchdog.speedj_hold = 0.06;
+    let op = Arc::new(Operator::default());
+    op.arm.store(true, Ordering::SeqCst);
+    let events = Arc::new(Mutex::new(Vec::new()));
+    let mut lp = LiveLoop::new(
+        config,
+        Recording {
+            events: events.clone(),
+        },
+        MockTracker::new(joint_sweep),
+        HoldForecast,
+        client,
+        LoopOptions {
+            operator: op.clone(),
+            log: None,
+            dry_run: false,
+        },
+    );
+    lp.run(Some(60));
+    let events: String = events.lock().unwrap().iter().collect();
+    let from_first = &events[events.find('S').expect("the controller stepped")..];
+    assert!(from_first.matches('S').count() >= 10, "{events}");
+    assert!(
+        !from_first.contains("SS") && !from_first.contains("RR"),
+        "one rehearsal between two samples: {events}"
+    );
+}

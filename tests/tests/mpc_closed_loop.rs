@@ -130,6 +130,42 @@ fn recorded_human_motions_keep_the_constraints() {
     }
 }
 
+/// A rehearsal before every sample (as `teleop run` does, to start each sample warm)
+/// leaves every plan the same to the bit, on the case study and on every recorded motion.
+#[test]
+fn rehearsing_before_each_sample_changes_no_plan() {
+    let mut scenarios: Vec<Box<dyn Scenario>> = vec![Box::new(PaperScenario::new())];
+    for clip in [
+        "cmu_02_05_punch_strike_reach.csv",
+        "cmu_02_06_bend_scoop_lift.csv",
+        "cmu_02_10_wash_self.csv",
+        "cmu_06_14_crossover_dribble_shoot.csv",
+    ] {
+        scenarios.push(Box::new(mocap(clip)));
+    }
+    for scenario in &scenarios {
+        let commands = |rehearse: bool| {
+            let options = SimOptions {
+                duration: scenario.duration().min(30.0),
+                rehearse,
+                ..Default::default()
+            };
+            let mut out = Vec::new();
+            run(
+                scenario.as_ref(),
+                &options,
+                |r| out.push((r.u.map(f64::to_bits), r.qp_iterations, r.status)),
+                &mut |_| {},
+            )
+            .unwrap();
+            out
+        };
+        let plain = commands(false);
+        assert!(plain.len() >= 40);
+        assert_eq!(plain, commands(true), "{}", scenario.name());
+    }
+}
+
 /// A hand reference tens of metres away, or at 1e300 m (a wrong mapping, a wild forecast),
 /// pulls the plan harder than the soft constraints' L1 price: without the reference radius
 /// the arm went 0.8 m through the table. Moved onto the 4 m sphere about the shoulder, it

@@ -311,6 +311,32 @@ impl Mpc {
         self.step_observed(state, forecast, &mut |_| {})
     }
 
+    /// Runs a whole sample's computation on `state` and `forecast`, then puts back what a
+    /// sample carries to the next (the plan, its slacks, the warm-start working set), so
+    /// that the next [`Mpc::step`] plans exactly as it would have without it. For a loop
+    /// that sleeps between samples: a rehearsal shortly before a sample, on the last
+    /// state, brings the controller's code and its 0.6 MB of storage back into the CPU's
+    /// caches, and the sample itself then starts warm (on a virtual machine a cold sample
+    /// takes up to twice as long).
+    pub fn rehearse(&mut self, state: &RobotState, forecast: &[Pose]) {
+        let plan = self.plan;
+        let slacks = self.slacks;
+        let has_plan = self.has_plan;
+        let working_set = self.working_set.clone();
+        let qp_step = self.qp_step;
+        let current = self.current;
+        let row_pattern_scanned = self.row_pattern_scanned;
+        let _ = self.step(state, forecast);
+        self.plan = plan;
+        self.slacks = slacks;
+        self.has_plan = has_plan;
+        self.working_set = working_set;
+        self.qp_step = qp_step;
+        self.current = current;
+        self.row_pattern_scanned = row_pattern_scanned;
+        self.kinematics_valid = false;
+    }
+
     /// [`Mpc::step`], calling `on_qp` with the solver after every QP it solves (the
     /// problem data and the solution are still in it): to export or inspect the QPs.
     pub fn step_observed(

@@ -111,6 +111,10 @@ pub struct Diagnostics {
     pub status: &'static str,
 }
 
+/// How long before a sample the loop rehearses it ([`Controller::rehearse`]): enough for
+/// a rehearsal of the slowest sample (its QP work is bounded) to end before the sample.
+pub const REHEARSAL_LEAD: Duration = Duration::from_millis(3);
+
 /// The MPC (or any controller): robot state and hand forecast in, joint speeds out.
 pub trait Controller {
     /// Computes the command for this sample.
@@ -121,6 +125,10 @@ pub trait Controller {
     ) -> Result<SpeedPlan, ControlError>;
     /// Forgets warm-start data (after a stop, before resuming from the actual state).
     fn reset(&mut self) {}
+    /// Runs the last step's computation again without changing what the next step does,
+    /// shortly before it, so that it starts with its code and data in the caches (see
+    /// `Mpc::rehearse`). Nothing to do by default, or before a first step.
+    fn rehearse(&mut self) {}
     /// The figures of the last step, if the controller has any.
     fn diagnostics(&self) -> Option<Diagnostics> {
         None
@@ -500,6 +508,13 @@ impl<C: Controller, P: PoseSource, F: Forecaster, R: RobotLink> LiveLoop<C, P, F
                 break;
             }
             next += period;
+            // Rehearse the sample a little before it is due, then wait for it.
+            let rehearse_at = next.checked_sub(REHEARSAL_LEAD).unwrap_or(next);
+            let now = Instant::now();
+            if rehearse_at > now {
+                std::thread::sleep(rehearse_at - now);
+                self.controller.rehearse();
+            }
             let now = Instant::now();
             if next > now {
                 std::thread::sleep(next - now);

@@ -14,6 +14,8 @@ pub struct MpcController {
     mpc: Box<Mpc>,
     forecast: [Pose; MAX_HORIZON],
     last: Option<StepReport>,
+    /// The state of the last step, for [`Controller::rehearse`] (none after a reset).
+    last_state: Option<RobotState>,
 }
 
 impl MpcController {
@@ -24,6 +26,7 @@ impl MpcController {
             mpc: Box::new(Mpc::new(config)?),
             forecast: [start; MAX_HORIZON],
             last: None,
+            last_state: None,
         })
     }
 
@@ -61,6 +64,7 @@ impl Controller for MpcController {
         };
         let report = self.mpc.step(&s, &self.forecast[..n]);
         self.last = Some(report);
+        self.last_state = Some(s);
         if !report.status.is_ok() {
             return Err(ControlError::Failed(format!(
                 "MPC {}",
@@ -79,6 +83,14 @@ impl Controller for MpcController {
     fn reset(&mut self) {
         self.mpc.reset();
         self.last = None;
+        self.last_state = None;
+    }
+
+    fn rehearse(&mut self) {
+        if let Some(s) = self.last_state {
+            let n = self.mpc.config().horizon;
+            self.mpc.rehearse(&s, &self.forecast[..n]);
+        }
     }
 
     fn diagnostics(&self) -> Option<Diagnostics> {

@@ -36,9 +36,10 @@ pub struct SimOptions {
     /// state and forecast ([`Mpc::rehearse`], untimed), as `teleop run` does shortly before
     /// each sample; the plans are the same with or without it.
     pub rehearse: bool,
-    /// One step every Ts of wall time, as `teleop run` steps (the thread sleeps in between,
-    /// and a rehearsal runs [`REHEARSAL_LEAD`](crate::live::REHEARSAL_LEAD) before each step), instead of as fast as the
-    /// CPU allows. For timing the arm in process; the emulated arm keeps wall time itself.
+    /// One step every Ts of wall time, as `teleop run` steps (the thread sleeps in between;
+    /// with `rehearse`, the rehearsal runs [`rehearsal_lead`](crate::live::rehearsal_lead)
+    /// before each step and the thread then spins until it), instead of as fast as the CPU
+    /// allows. For timing the arm in process; the emulated arm keeps wall time itself.
     pub paced: bool,
 }
 
@@ -365,6 +366,8 @@ pub fn run(
     // The last step's state and forecast, for the next rehearsal.
     let mut rehearsal: Option<(RobotState, [Pose; MAX_HORIZON])> = None;
     let mut next_step = Instant::now();
+    let period = std::time::Duration::from_secs_f64(ts);
+    let lead = crate::live::rehearsal_lead(ts);
     for step in 0..steps {
         if options
             .stop
@@ -379,11 +382,9 @@ pub fn run(
             theta: plant.q(),
             theta_dot: plant.qd(),
         };
-        let period = std::time::Duration::from_secs_f64(ts);
-        if options.paced && step > 0 {
-            let before = next_step
-                .checked_sub(crate::live::REHEARSAL_LEAD)
-                .unwrap_or(next_step);
+        // Paced, the step (and its rehearsal) waits as the live loop's does.
+        if options.paced && step > 0 && options.rehearse {
+            let before = next_step.checked_sub(lead).unwrap_or(next_step);
             std::thread::sleep(before.saturating_duration_since(Instant::now()));
         }
         if options.rehearse {
@@ -392,7 +393,11 @@ pub fn run(
             }
         }
         if options.paced {
-            std::thread::sleep(next_step.saturating_duration_since(Instant::now()));
+            if options.rehearse {
+                crate::live::spin_until(next_step);
+            } else {
+                std::thread::sleep(next_step.saturating_duration_since(Instant::now()));
+            }
             next_step = next_step.max(Instant::now()) + period;
         }
         let reference = scenario.pose(t);

@@ -111,9 +111,21 @@ pub struct Diagnostics {
     pub status: &'static str,
 }
 
-/// How long before a sample the loop rehearses it ([`Controller::rehearse`]): enough for
-/// a rehearsal of the slowest sample (its QP work is bounded) to end before the sample.
-pub const REHEARSAL_LEAD: Duration = Duration::from_millis(3);
+/// How long before a sample the loop rehearses it ([`Controller::rehearse`]) at a sample
+/// time `ts` (s): 3 ms, enough for a rehearsal of the slowest sample (its QP work is
+/// bounded) to end first, or a tenth of Ts if that is shorter. From the rehearsal to the
+/// sample the loop spins instead of sleeping: on a virtual machine even 3 ms of sleep
+/// give the host time to take the core and its caches.
+pub fn rehearsal_lead(ts: f64) -> Duration {
+    Duration::from_millis(3).min(Duration::from_secs_f64(ts / 10.0))
+}
+
+/// Waits until `t` without giving up the CPU.
+pub fn spin_until(t: Instant) {
+    while Instant::now() < t {
+        std::hint::spin_loop();
+    }
+}
 
 /// The MPC (or any controller): robot state and hand forecast in, joint speeds out.
 pub trait Controller {
@@ -499,6 +511,7 @@ impl<C: Controller, P: PoseSource, F: Forecaster, R: RobotLink> LiveLoop<C, P, F
     /// Runs at Ts until a requested stop completes; `max_steps` bounds the run (tests).
     pub fn run(&mut self, max_steps: Option<u64>) -> RunStats {
         let period = Duration::from_secs_f64(self.config.control.ts);
+        let lead = rehearsal_lead(self.config.control.ts);
         let mut next = Instant::now();
         loop {
             if !self.step() {
@@ -508,15 +521,14 @@ impl<C: Controller, P: PoseSource, F: Forecaster, R: RobotLink> LiveLoop<C, P, F
                 break;
             }
             next += period;
-            // Rehearse the sample a little before it is due, then wait for it.
-            let rehearse_at = next.checked_sub(REHEARSAL_LEAD).unwrap_or(next);
+            // Rehearse the sample a little before it is due, then wait for it awake.
+            let rehearse_at = next.checked_sub(lead).unwrap_or(next);
             let now = Instant::now();
             if rehearse_at > now {
                 std::thread::sleep(rehearse_at - now);
                 self.controller.rehearse();
-            }
-            let now = Instant::now();
-            if next > now {
+                spin_until(next);
+            } else if next > now {
                 std::thread::sleep(next - now);
             } else {
                 next = now;

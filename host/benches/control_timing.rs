@@ -25,7 +25,7 @@ use std::sync::Arc;
 use std::time::Duration;
 use teleop_host::cli::sim::default_shoulder;
 use teleop_host::live::rt::{make_current_thread_realtime, pin_current_thread, steal_ticks};
-use teleop_host::scenario::{start_pose, PaperScenario, SampledScenario, Scenario};
+use teleop_host::scenario::{start_pose, PaperScenario, SampledScenario, Scenario, RECORDED_CLIPS};
 use teleop_host::sim::{run, SimOptions, TimeStats};
 
 /// Keeps one core busy with arithmetic and random writes over 64 MB (cache and memory
@@ -274,12 +274,7 @@ fn main() {
     );
     let data = std::path::Path::new(env!("CARGO_MANIFEST_DIR")).join("../tests/data/mocap");
     let mut scenarios: Vec<Box<dyn Scenario>> = vec![Box::new(PaperScenario::new())];
-    for clip in [
-        "cmu_02_05_punch_strike_reach.csv",
-        "cmu_02_06_bend_scoop_lift.csv",
-        "cmu_02_10_wash_self.csv",
-        "cmu_06_14_crossover_dribble_shoot.csv",
-    ] {
+    for clip in RECORDED_CLIPS {
         match SampledScenario::from_csv(&data.join(clip)) {
             Ok(s) => scenarios.push(Box::new(s.mapped_from_shoulder(
                 1.7,

@@ -9,15 +9,8 @@
 
 use anyhow::{Context, Result};
 use teleop_host::cli::sim::default_shoulder;
-use teleop_host::scenario::{start_pose, SampledScenario, Scenario};
+use teleop_host::scenario::{start_pose, SampledScenario, Scenario, RECORDED_CLIPS};
 use teleop_host::sim::{run, SimOptions};
-
-const CLIPS: [&str; 4] = [
-    "cmu_02_05_punch_strike_reach.csv",
-    "cmu_02_06_bend_scoop_lift.csv",
-    "cmu_02_10_wash_self.csv",
-    "cmu_06_14_crossover_dribble_shoot.csv",
-];
 
 fn main() -> Result<()> {
     let scales: Vec<f64> = match std::env::args().skip(1).collect::<Vec<_>>() {
@@ -34,7 +27,7 @@ fn main() -> Result<()> {
     );
     let mut below = 0;
     let mut runs = 0;
-    for clip in CLIPS {
+    for clip in RECORDED_CLIPS {
         for &scale in &scales {
             let scenario = SampledScenario::from_csv(&data.join(clip))?.mapped_from_shoulder(
                 scale,

@@ -25,6 +25,15 @@ pub trait Scenario {
     fn pose(&self, t: f64) -> Pose;
 }
 
+/// The recorded human motions in the repository's `tests/data/mocap` (CMU subjects 2 and
+/// 6, wrist relative to shoulder) that the closed-loop tests and the timing bench run.
+pub const RECORDED_CLIPS: [&str; 4] = [
+    "cmu_02_05_punch_strike_reach.csv",
+    "cmu_02_06_bend_scoop_lift.csv",
+    "cmu_02_10_wash_self.csv",
+    "cmu_06_14_crossover_dribble_shoot.csv",
+];
+
 /// The end-effector pose of the start configuration.
 pub fn start_pose() -> Pose {
     let frames = Arm::ur5().frames(&start_joints());

@@ -384,8 +384,8 @@ impl Controller for SlowEveryThird {
     }
 }
 
-#[test]
-fn deadline_miss_sends_the_previous_plans_next_input_and_is_logged() {
+/// An e-Series emulator (kept running while the returned value lives) and a client of it.
+fn e_series_and_client() -> (Emulator, ReconnectingClient) {
     let emu = Emulator::start(EmulatorConfig {
         version: ControllerVersion::new(5, 9),
         ephemeral: true,
@@ -399,6 +399,12 @@ fn deadline_miss_sends_the_previous_plans_next_input_and_is_logged() {
         rtde_port: p.rtde.unwrap(),
         ..ClientConfig::new("127.0.0.1")
     });
+    (emu, client)
+}
+
+#[test]
+fn deadline_miss_sends_the_previous_plans_next_input_and_is_logged() {
+    let (_emu, client) = e_series_and_client();
     let mut config = LiveConfig::default();
     config.control.ts = 0.02; // budget 16 ms; the slow step takes 30 ms
     config.watchdog.speedj_hold = 0.06;
@@ -469,19 +475,7 @@ impl Controller for Recording {
 /// that each sample starts warm.
 #[test]
 fn the_loop_rehearses_once_before_every_sample() {
-    let emu = Emulator::start(EmulatorConfig {
-        version: ControllerVersion::new(5, 9),
-        ephemeral: true,
-        ..EmulatorConfig::default()
-    })
-    .unwrap();
-    let p = emu.ports();
-    let client = ReconnectingClient::new(ClientConfig {
-        secondary_port: p.secondary,
-        realtime_port: p.realtime,
-        rtde_port: p.rtde.unwrap(),
-        ..ClientConfig::new("127.0.0.1")
-    });
+    let (_emu, client) = e_series_and_client();
     let mut config = LiveConfig::default();
     config.control.ts = 0.02;
     config.watchdog.speedj_hold = 0.06;

@@ -7,7 +7,9 @@ use teleop_core::mpc::{Mpc, MpcConfig, RobotState, MAX_HORIZON};
 use teleop_host::cli::sim::{default_shoulder, record_of};
 use teleop_host::plant::{PlantConfig, SimulatedUr5};
 use teleop_host::qp_format::QpRecord;
-use teleop_host::scenario::{start_joints, start_pose, PaperScenario, SampledScenario, Scenario};
+use teleop_host::scenario::{
+    start_joints, start_pose, PaperScenario, SampledScenario, Scenario, RECORDED_CLIPS,
+};
 use teleop_host::sim::{run, SimOptions, Summary};
 use teleop_tests::qp_ref::clarabel_solve;
 use teleop_tests::repo_root;
@@ -117,12 +119,7 @@ fn mocap(name: &str) -> SampledScenario {
 /// keep the executed motion from dipping between nodes).
 #[test]
 fn recorded_human_motions_keep_the_constraints() {
-    for clip in [
-        "cmu_02_05_punch_strike_reach.csv",
-        "cmu_02_06_bend_scoop_lift.csv",
-        "cmu_02_10_wash_self.csv",
-        "cmu_06_14_crossover_dribble_shoot.csv",
-    ] {
+    for clip in RECORDED_CLIPS {
         let scenario = mocap(clip);
         let s = simulate(&scenario, scenario.duration());
         print(&s);
@@ -135,12 +132,7 @@ fn recorded_human_motions_keep_the_constraints() {
 #[test]
 fn rehearsing_before_each_sample_changes_no_plan() {
     let mut scenarios: Vec<Box<dyn Scenario>> = vec![Box::new(PaperScenario::new())];
-    for clip in [
-        "cmu_02_05_punch_strike_reach.csv",
-        "cmu_02_06_bend_scoop_lift.csv",
-        "cmu_02_10_wash_self.csv",
-        "cmu_06_14_crossover_dribble_shoot.csv",
-    ] {
+    for clip in RECORDED_CLIPS {
         scenarios.push(Box::new(mocap(clip)));
     }
     for scenario in &scenarios {

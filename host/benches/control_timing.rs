@@ -84,7 +84,7 @@ usage: cargo bench -p teleop-host --bench control_timing [-- OPTIONS]
                 instead of back to back: the caches and predictors go cold in between, as
                 they do live (1300 steps take 130 s a run)
   --rehearse    rehearse every step on the last state, untimed, as `teleop run` does
-                (with --paced: 3 ms before the step, then spin until it), so that the
+                (with --paced: 5 ms before the step, then awake until it), so that the
                 step starts warm
   --help        this text";
 
@@ -266,7 +266,7 @@ fn main() {
         stressor.is_some(),
         args.runs,
         match (args.paced, args.rehearse) {
-            (true, true) => "a step every Ts as live, each rehearsed 3 ms before it",
+            (true, true) => "a step every Ts as live, each rehearsed 5 ms before it",
             (true, false) => "a step every Ts, not rehearsed",
             (false, true) => "steps back to back, each rehearsed first",
             (false, false) => "steps back to back",

@@ -138,12 +138,12 @@ impl SimulatedUr5 {
     /// Integrate `dt` seconds in substeps of `PlantConfig::substep_s`. Non-positive or
     /// non-finite `dt` does nothing.
     pub fn advance(&mut self, dt: f64) {
+        self.peak_accel = 0.0;
         if !(dt.is_finite() && dt > 0.0) {
             return;
         }
         let h = self.config.substep_s;
         let mut left = dt;
-        self.peak_accel = 0.0;
         while left > 1e-12 {
             let step = if left < h { left } else { h };
             self.substep(step);

@@ -34,7 +34,7 @@ pub struct SimOptions {
     pub stop: Option<Arc<AtomicBool>>,
     /// Before every step after the first, rehearse the previous step's computation on its
     /// state and forecast ([`Mpc::rehearse`], untimed), as `teleop run` does shortly before
-    /// each sample; the plans are the same with or without it.
+    /// each sample; with the arm in process the plans are the same with or without it.
     pub rehearse: bool,
     /// One step every Ts of wall time, as `teleop run` steps (the thread sleeps in between;
     /// with `rehearse`, the rehearsal runs [`rehearsal_lead`](crate::live::rehearsal_lead)
@@ -383,17 +383,18 @@ pub fn run(
             theta_dot: plant.qd(),
         };
         // Paced, the step (and its rehearsal) waits as the live loop's does.
-        if options.paced && step > 0 && options.rehearse {
+        let rehearse = options.rehearse && (!options.paced || lead.is_some());
+        if let (true, true, Some(lead)) = (options.paced && step > 0, rehearse, lead) {
             let before = next_step.checked_sub(lead).unwrap_or(next_step);
             std::thread::sleep(before.saturating_duration_since(Instant::now()));
         }
-        if options.rehearse {
+        if rehearse {
             if let Some((s, f)) = &rehearsal {
                 mpc.rehearse(s, &f[..cfg.horizon]);
             }
         }
         if options.paced {
-            if options.rehearse {
+            if rehearse {
                 crate::live::spin_until(next_step);
             } else {
                 std::thread::sleep(next_step.saturating_duration_since(Instant::now()));

@@ -466,8 +466,9 @@ impl Controller for Recording {
             next: Joints::zeros(),
         })
     }
-    fn rehearse(&mut self) {
+    fn rehearse(&mut self) -> bool {
         self.events.lock().unwrap().push('R');
+        true
     }
 }
 
@@ -477,8 +478,8 @@ impl Controller for Recording {
 fn the_loop_rehearses_once_before_every_sample() {
     let (_emu, client) = e_series_and_client();
     let mut config = LiveConfig::default();
-    config.control.ts = 0.02;
-    config.watchdog.speedj_hold = 0.06;
+    config.control.ts = 0.05; // the shortest Ts with a rehearsal
+    config.watchdog.speedj_hold = 0.15;
     let op = Arc::new(Operator::default());
     op.arm.store(true, Ordering::SeqCst);
     let events = Arc::new(Mutex::new(Vec::new()));
@@ -496,7 +497,7 @@ fn the_loop_rehearses_once_before_every_sample() {
             dry_run: false,
         },
     );
-    lp.run(Some(60));
+    let stats = lp.run(Some(40));
     let events: String = events.lock().unwrap().iter().collect();
     let from_first = &events[events.find('S').expect("the controller stepped")..];
     assert!(from_first.matches('S').count() >= 10, "{events}");
@@ -504,4 +505,5 @@ fn the_loop_rehearses_once_before_every_sample() {
         !from_first.contains("SS") && !from_first.contains("RR"),
         "one rehearsal between two samples: {events}"
     );
+    assert_eq!(stats.rehearsal_overruns, 0, "{stats:?}");
 }

@@ -112,18 +112,22 @@ pub struct Diagnostics {
 }
 
 /// How long before a sample the loop rehearses it ([`Controller::rehearse`]) at a sample
-/// time `ts` (s): 3 ms, enough for a rehearsal of the slowest sample (its QP work is
-/// bounded) to end first, or a tenth of Ts if that is shorter. From the rehearsal to the
-/// sample the loop spins instead of sleeping: on a virtual machine even 3 ms of sleep
-/// give the host time to take the core and its caches.
-pub fn rehearsal_lead(ts: f64) -> Duration {
-    Duration::from_millis(3).min(Duration::from_secs_f64(ts / 10.0))
+/// time `ts` (s): 5 ms, enough for a rehearsal of the slowest sample (its QP work is
+/// bounded; a cold one takes up to about 1.5 ms) after a sleep that overshoots by a
+/// millisecond or more. `None` (no rehearsal) when Ts is under 50 ms: the lead would then
+/// be a tenth of the period or more. From the rehearsal to the sample the loop stays
+/// awake: on a virtual machine even 3 ms of sleep give the host time to take the core
+/// and its caches.
+pub fn rehearsal_lead(ts: f64) -> Option<Duration> {
+    (ts >= 0.05).then_some(Duration::from_millis(5))
 }
 
-/// Waits until `t` without giving up the CPU.
+/// Waits until `t` awake, yielding the CPU to any thread of the same priority at every
+/// turn: the UR client's reader threads run on the control thread's CPU at its real-time
+/// priority, and a plain spin would hold off the robot's state until `t`.
 pub fn spin_until(t: Instant) {
     while Instant::now() < t {
-        std::hint::spin_loop();
+        std::thread::yield_now();
     }
 }
 
@@ -139,8 +143,10 @@ pub trait Controller {
     fn reset(&mut self) {}
     /// Runs the last step's computation again without changing what the next step does,
     /// shortly before it, so that it starts with its code and data in the caches (see
-    /// `Mpc::rehearse`). Nothing to do by default, or before a first step.
-    fn rehearse(&mut self) {}
+    /// `Mpc::rehearse`); true if it did. Nothing to do by default, or before a first step.
+    fn rehearse(&mut self) -> bool {
+        false
+    }
     /// The figures of the last step, if the controller has any.
     fn diagnostics(&self) -> Option<Diagnostics> {
         None
@@ -229,6 +235,9 @@ pub struct RunStats {
     pub robot_losses: u64,
     /// Safety holds.
     pub safety_holds: u64,
+    /// Rehearsals that ended after their sample was due (the sample started late by the
+    /// overrun).
+    pub rehearsal_overruns: u64,
 }
 
 /// How a loop runs besides its parts.
@@ -522,13 +531,19 @@ impl<C: Controller, P: PoseSource, F: Forecaster, R: RobotLink> LiveLoop<C, P, F
             }
             next += period;
             // Rehearse the sample a little before it is due, then wait for it awake.
-            let rehearse_at = next.checked_sub(lead).unwrap_or(next);
+            let rehearse_at = lead.and_then(|lead| next.checked_sub(lead));
+            if let Some(at) = rehearse_at.filter(|at| *at > Instant::now()) {
+                std::thread::sleep(at.saturating_duration_since(Instant::now()));
+                if self.controller.rehearse() {
+                    if Instant::now() > next {
+                        self.stats.rehearsal_overruns += 1;
+                        log::debug!("rehearsal ended after its sample was due");
+                    }
+                    spin_until(next);
+                }
+            }
             let now = Instant::now();
-            if rehearse_at > now {
-                std::thread::sleep(rehearse_at - now);
-                self.controller.rehearse();
-                spin_until(next);
-            } else if next > now {
+            if next > now {
                 std::thread::sleep(next - now);
             } else {
                 next = now;

@@ -86,11 +86,13 @@ impl Controller for MpcController {
         self.last_state = None;
     }
 
-    fn rehearse(&mut self) {
-        if let Some(s) = self.last_state {
-            let n = self.mpc.config().horizon;
-            self.mpc.rehearse(&s, &self.forecast[..n]);
-        }
+    fn rehearse(&mut self) -> bool {
+        let Some(s) = self.last_state else {
+            return false;
+        };
+        let n = self.mpc.config().horizon;
+        self.mpc.rehearse(&s, &self.forecast[..n]);
+        true
     }
 
     fn diagnostics(&self) -> Option<Diagnostics> {

@@ -315,22 +315,21 @@ fn main() {
         }
     }
     print_header();
+    let owns: Vec<Vec<f64>> = runs.iter().map(|done| own_times(done)).collect();
     let (mut all_wall, mut all_cpu, mut all_own, mut all_runs) =
         (Vec::new(), Vec::new(), Vec::new(), Vec::new());
-    for (scenario, done) in scenarios.iter().zip(&runs) {
+    for ((scenario, done), own) in scenarios.iter().zip(&runs).zip(&owns) {
         let wall: Vec<f64> = done.iter().flat_map(|r| r.wall.iter().copied()).collect();
         let cpu: Vec<f64> = done.iter().flat_map(|r| r.cpu.iter().copied()).collect();
-        let own = own_times(done);
         let refs: Vec<&Run> = done.iter().collect();
-        print_line(&scenario.name(), &wall, &cpu, &own, &refs);
+        print_line(&scenario.name(), &wall, &cpu, own, &refs);
         all_wall.extend(wall);
         all_cpu.extend(cpu);
-        all_own.extend(own);
+        all_own.extend_from_slice(own);
         all_runs.extend(refs);
     }
     print_line("all", &all_wall, &all_cpu, &all_own, &all_runs);
-    for (scenario, done) in scenarios.iter().zip(&runs) {
-        let own = own_times(done);
+    for ((scenario, done), own) in scenarios.iter().zip(&runs).zip(&owns) {
         for (i, r) in done.iter().enumerate() {
             for (k, w) in r.wall.iter().enumerate().filter(|(_, w)| **w > 2000.0) {
                 println!(

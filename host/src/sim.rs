@@ -382,24 +382,20 @@ pub fn run(
             theta: plant.q(),
             theta_dot: plant.qd(),
         };
-        // Paced, the step (and its rehearsal) waits as the live loop's does.
-        let rehearse = options.rehearse && (!options.paced || lead.is_some());
-        if let (true, true, Some(lead)) = (options.paced && step > 0, rehearse, lead) {
-            let before = next_step.checked_sub(lead).unwrap_or(next_step);
-            std::thread::sleep(before.saturating_duration_since(Instant::now()));
-        }
-        if rehearse {
-            if let Some((s, f)) = &rehearsal {
+        let mut rehearse_last = || match (&rehearsal, options.rehearse) {
+            (Some((s, f)), true) => {
                 mpc.rehearse(s, &f[..cfg.horizon]);
+                true
             }
-        }
-        if options.paced {
-            if rehearse {
-                crate::live::spin_until(next_step);
-            } else {
-                std::thread::sleep(next_step.saturating_duration_since(Instant::now()));
-            }
+            _ => false,
+        };
+        if options.paced && step > 0 {
+            // The step (and its rehearsal) waits as the live loop's does.
+            crate::live::wait_for_sample(next_step, lead, rehearse_last);
             next_step = next_step.max(Instant::now()) + period;
+        } else {
+            rehearse_last();
+            next_step = Instant::now() + period;
         }
         let reference = scenario.pose(t);
         predictor.observe(t, &reference);
@@ -545,14 +541,12 @@ pub fn run(
     };
     summary.solve_us = TimeStats::of(&times);
     summary.solve_cpu_us = TimeStats::of(&cpu_times);
-    let feasible: Vec<_> = tracking.iter().filter(|s| s.0).collect();
-    summary.feasible_steps = feasible.len();
-    if !feasible.is_empty() {
-        let n = feasible.len() as f64;
-        let pos = feasible.iter().map(|s| s.1).sum::<f64>() / n;
-        let rot = feasible.iter().map(|s| s.2).sum::<f64>() / n;
-        summary.tracking_rmse_pos_feasible_m = Some(pos.sqrt());
-        summary.tracking_rmse_rot_feasible_deg = Some(rot.sqrt());
+    // Every feasible step: a window of none.
+    let (se_pos, se_rot, n_feasible) = feasible_tracking(&tracking, 0);
+    summary.feasible_steps = n_feasible;
+    if n_feasible > 0 {
+        summary.tracking_rmse_pos_feasible_m = Some((se_pos / n_feasible as f64).sqrt());
+        summary.tracking_rmse_rot_feasible_deg = Some((se_rot / n_feasible as f64).sqrt());
     }
     let (se_pos, se_rot, n_track) = feasible_tracking(&tracking, cfg.horizon);
     summary.tracking_steps = n_track;

@@ -112,12 +112,18 @@ fn start_state() -> RobotState {
     }
 }
 
-#[test]
-fn a_state_that_is_not_a_number_commands_a_stop() {
-    let mut mpc = Box::new(Mpc::new(MpcConfig::paper()).unwrap());
+/// The paper's controller, the start state at rest and the end-effector pose there.
+fn paper_mpc_at_rest() -> (Box<Mpc>, RobotState, Pose) {
+    let mpc = Box::new(Mpc::new(MpcConfig::paper()).unwrap());
     let state = start_state();
     let frames = mpc.arm().frames(&state.theta);
     let here = Pose::new(frames.ee_position(), frames.ee_quaternion());
+    (mpc, state, here)
+}
+
+#[test]
+fn a_state_that_is_not_a_number_commands_a_stop() {
+    let (mut mpc, state, here) = paper_mpc_at_rest();
     let below = Pose::new(here.position - Vec3::new(0.0, 0.0, 0.3), here.orientation);
     // A plan that moves (towards a reference below the table), then a broken measurement.
     let ok = mpc.step(&state, &[below; 10]);
@@ -140,10 +146,7 @@ fn a_state_that_is_not_a_number_commands_a_stop() {
 /// halved a zero step to 1/16 before) and the sample has converged after one SQP step.
 #[test]
 fn a_zero_step_is_taken_whole() {
-    let mut mpc = Box::new(Mpc::new(MpcConfig::paper()).unwrap());
-    let state = start_state();
-    let frames = mpc.arm().frames(&state.theta);
-    let here = Pose::new(frames.ee_position(), frames.ee_quaternion());
+    let (mut mpc, state, here) = paper_mpc_at_rest();
     for _ in 0..3 {
         let report = mpc.step(&state, &[here; 10]);
         assert_eq!(report.status, MpcStatus::Converged);

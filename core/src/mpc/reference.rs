@@ -21,12 +21,12 @@ pub(super) fn within(pose: &Pose, center: &Vec3, radius: f64) -> Pose {
         return *pose;
     }
     let unit_scaled = d / largest;
-    let distance = largest * unit_scaled.norm();
-    if distance <= radius {
+    let scaled_norm = unit_scaled.norm();
+    if largest * scaled_norm <= radius {
         return *pose;
     }
     Pose {
-        position: center + unit_scaled * (radius / unit_scaled.norm()),
+        position: center + unit_scaled * (radius / scaled_norm),
         orientation: pose.orientation,
     }
 }

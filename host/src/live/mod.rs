@@ -125,10 +125,32 @@ pub fn rehearsal_lead(ts: f64) -> Option<Duration> {
 /// Waits until `t` awake, yielding the CPU to any thread of the same priority at every
 /// turn: the UR client's reader threads run on the control thread's CPU at its real-time
 /// priority, and a plain spin would hold off the robot's state until `t`.
-pub fn spin_until(t: Instant) {
+fn spin_until(t: Instant) {
     while Instant::now() < t {
         std::thread::yield_now();
     }
+}
+
+/// Waits for the sample due at `next`. With a `lead`, sleeps until that long before it and
+/// calls `rehearse`; after a rehearsal that ran (it returns true) the wait goes on awake,
+/// otherwise asleep. Returns true when the rehearsal ended after `next` (the sample then
+/// starts late by the overrun).
+pub fn wait_for_sample(
+    next: Instant,
+    lead: Option<Duration>,
+    rehearse: impl FnOnce() -> bool,
+) -> bool {
+    let rehearse_at = lead.and_then(|lead| next.checked_sub(lead));
+    if let Some(at) = rehearse_at.filter(|at| *at > Instant::now()) {
+        std::thread::sleep(at.saturating_duration_since(Instant::now()));
+        if rehearse() {
+            let late = Instant::now() > next;
+            spin_until(next);
+            return late;
+        }
+    }
+    std::thread::sleep(next.saturating_duration_since(Instant::now()));
+    false
 }
 
 /// The MPC (or any controller): robot state and hand forecast in, joint speeds out.
@@ -530,23 +552,17 @@ impl<C: Controller, P: PoseSource, F: Forecaster, R: RobotLink> LiveLoop<C, P, F
                 break;
             }
             next += period;
-            // Rehearse the sample a little before it is due, then wait for it awake.
-            let rehearse_at = lead.and_then(|lead| next.checked_sub(lead));
-            if let Some(at) = rehearse_at.filter(|at| *at > Instant::now()) {
-                std::thread::sleep(at.saturating_duration_since(Instant::now()));
-                if self.controller.rehearse() {
-                    if Instant::now() > next {
-                        self.stats.rehearsal_overruns += 1;
-                        log::debug!("rehearsal ended after its sample was due");
-                    }
-                    spin_until(next);
-                }
-            }
             let now = Instant::now();
-            if next > now {
-                std::thread::sleep(next - now);
-            } else {
+            if next <= now {
+                // The step overran its period: the next one starts at once.
                 next = now;
+                continue;
+            }
+            // Rehearse the sample a little before it is due, then wait for it.
+            let controller = &mut self.controller;
+            if wait_for_sample(next, lead, || controller.rehearse()) {
+                self.stats.rehearsal_overruns += 1;
+                log::debug!("rehearsal ended after its sample was due");
             }
         }
         if let Some(l) = &mut self.log {

@@ -13,6 +13,12 @@
 //! does the same work each time; each step's fastest run (`own`) bounds the computation's
 //! cost from below, and every step over 2 ms is listed beside it.
 //!
+//! Each step over 2 ms is shown with what else happened meanwhile, from CPU 1: whether the
+//! stress thread there stood still too (its clock readings, every 20 µs or so, a millisecond
+//! or more apart) and which interrupts CPU 0 took (`/proc/interrupts` and `/proc/softirqs`,
+//! read every millisecond). A step whose CPU time runs with the wall clock while CPU 0 took
+//! only its timer ticks was stopped below the guest kernel, by the hypervisor.
+//!
 //! By default the steps run back to back, with caches and branch predictors warm from the
 //! step before. `--paced` runs one step every Ts of wall time, as `teleop run` does: the
 //! thread sleeps in between and the next step starts cold, which on a virtual machine
@@ -21,31 +27,182 @@
 //! `cargo bench -p teleop-host --bench control_timing [-- --no-stress] [--runs R] [--paced]`
 
 use std::sync::atomic::{AtomicBool, Ordering};
-use std::sync::Arc;
-use std::time::Duration;
+use std::sync::{Arc, Mutex};
+use std::time::{Duration, Instant};
 use teleop_host::cli::sim::default_shoulder;
-use teleop_host::live::rt::{make_current_thread_realtime, pin_current_thread, steal_ticks};
+use teleop_host::live::rt::{
+    make_current_thread_realtime, pin_current_thread, steal_ticks, thread_cpu_time,
+};
 use teleop_host::scenario::{start_pose, PaperScenario, SampledScenario, Scenario, RECORDED_CLIPS};
 use teleop_host::sim::{run, SimOptions, TimeStats};
 
+/// A stretch of wall time in which the stress thread on CPU 1 made no progress: evidence,
+/// when it covers a long control step on CPU 0, that the whole virtual machine stood still.
+struct Stall {
+    /// When the thread last made progress before the stretch.
+    start: Instant,
+    /// When it made progress again.
+    end: Instant,
+    /// How far the thread's own CPU clock ran over the stretch: as far as the wall clock
+    /// when the guest kernel ran nothing else on CPU 1 (a stop it cannot see, below it).
+    cpu: Duration,
+}
+
+/// Shortest stretch without progress that the stress thread records as a [`Stall`]: about
+/// fifty times a chunk of its work.
+const STALL_MIN: Duration = Duration::from_millis(1);
+
 /// Keeps one core busy with arithmetic and random writes over 64 MB (cache and memory
-/// bandwidth pressure) until `stop` is set.
-fn stress(stop: Arc<AtomicBool>, cpu: usize) {
+/// bandwidth pressure) until `stop` is set, recording every stretch of [`STALL_MIN`] or
+/// more in which it made no progress.
+fn stress(stop: Arc<AtomicBool>, cpu: usize, stalls: Arc<Mutex<Vec<Stall>>>) {
     if let Err(e) = pin_current_thread(cpu) {
         eprintln!("stress: cannot pin to CPU {cpu}: {e}");
     }
     let mut buffer = vec![0u64; 8 << 20];
     let mut x: u64 = 0x9E37_79B9_7F4A_7C15;
+    let mut last = Instant::now();
+    let mut last_cpu = thread_cpu_time();
     while !stop.load(Ordering::Relaxed) {
-        for _ in 0..100_000 {
+        // A chunk of some 20 µs between clock readings.
+        for _ in 0..200 {
             x ^= x << 13;
             x ^= x >> 7;
             x ^= x << 17;
             let i = (x as usize) % buffer.len();
             buffer[i] = buffer[i].wrapping_add(x);
         }
+        let now = Instant::now();
+        let now_cpu = thread_cpu_time();
+        if now - last >= STALL_MIN {
+            let cpu = match (last_cpu, now_cpu) {
+                (Some(a), Some(b)) => b.saturating_sub(a),
+                _ => Duration::ZERO,
+            };
+            let stall = Stall {
+                start: last,
+                end: now,
+                cpu,
+            };
+            if let Ok(mut v) = stalls.lock() {
+                v.push(stall);
+            }
+        }
+        last = now;
+        last_cpu = now_cpu;
     }
     std::hint::black_box(&buffer);
+}
+
+/// The interrupts CPU 0 took, read off `/proc/interrupts` and `/proc/softirqs` about every
+/// millisecond from CPU 1: which of them came during a long control step.
+#[derive(Default)]
+struct InterruptLog {
+    /// The counters' names (`LOC`, `CAL`, `softirq TIMER`, ...), in file order.
+    names: Vec<String>,
+    /// Each reading's time and the counters that rose since the one before: (index into
+    /// `names`, increase).
+    readings: Vec<(Instant, Vec<(usize, u64)>)>,
+}
+
+/// CPU 0's count of every interrupt and softirq, named, in file order; empty if the files
+/// cannot be read (not Linux).
+fn cpu0_interrupts() -> Vec<(String, u64)> {
+    let mut counts = Vec::new();
+    for (file, prefix) in [("/proc/interrupts", ""), ("/proc/softirqs", "softirq ")] {
+        let Ok(text) = std::fs::read_to_string(file) else {
+            continue;
+        };
+        for line in text.lines().skip(1) {
+            let mut fields = line.split_whitespace();
+            let (Some(name), Some(count)) = (fields.next(), fields.next()) else {
+                continue;
+            };
+            if let Ok(count) = count.parse() {
+                counts.push((format!("{prefix}{}", name.trim_end_matches(':')), count));
+            }
+        }
+    }
+    counts
+}
+
+/// Reads CPU 0's interrupt counts about every millisecond into `log` until `stop` is set.
+fn watch_interrupts(stop: Arc<AtomicBool>, cpu: usize, log: Arc<Mutex<InterruptLog>>) {
+    let _ = pin_current_thread(cpu);
+    let mut last = cpu0_interrupts();
+    if let Ok(mut l) = log.lock() {
+        l.names = last.iter().map(|(name, _)| name.clone()).collect();
+    }
+    while !stop.load(Ordering::Relaxed) {
+        std::thread::sleep(Duration::from_millis(1));
+        let now = cpu0_interrupts();
+        if now.len() != last.len() {
+            break; // a line came or went: the indices no longer match
+        }
+        let rose: Vec<(usize, u64)> = now
+            .iter()
+            .zip(&last)
+            .enumerate()
+            .filter(|(_, (a, b))| a.1 > b.1)
+            .map(|(i, (a, b))| (i, a.1 - b.1))
+            .collect();
+        if !rose.is_empty() {
+            if let Ok(mut l) = log.lock() {
+                l.readings.push((Instant::now(), rose));
+            }
+        }
+        last = now;
+    }
+}
+
+/// The interrupts CPU 0 took during a control step of `wall_us` that ended by `end`, give
+/// or take the log's millisecond: `name ×count`, most first.
+fn interrupts_during(log: &InterruptLog, end: Instant, wall_us: f64) -> String {
+    let start = end
+        .checked_sub(Duration::from_secs_f64(wall_us * 1e-6))
+        .unwrap_or(end);
+    let (from, to) = (
+        start.checked_sub(Duration::from_millis(1)).unwrap_or(start),
+        end + Duration::from_millis(2),
+    );
+    let mut totals = vec![0u64; log.names.len()];
+    for (at, rose) in log
+        .readings
+        .iter()
+        .filter(|(at, _)| *at > from && *at <= to)
+    {
+        let _ = at;
+        for &(i, d) in rose {
+            totals[i] += d;
+        }
+    }
+    let mut named: Vec<(u64, &str)> = totals
+        .iter()
+        .zip(&log.names)
+        .filter(|(d, _)| **d > 0)
+        .map(|(d, n)| (*d, n.as_str()))
+        .collect();
+    named.sort_by_key(|n| std::cmp::Reverse(n.0));
+    if named.is_empty() {
+        return "none".into();
+    }
+    named
+        .iter()
+        .map(|(d, n)| format!("{n} ×{d}"))
+        .collect::<Vec<_>>()
+        .join(", ")
+}
+
+/// The longest of `stalls` that overlaps a control step of `wall_us` that ended by `end`
+/// (its record reached the bench within a millisecond of the step's end).
+fn stall_during(stalls: &[Stall], end: Instant, wall_us: f64) -> Option<&Stall> {
+    let start = end
+        .checked_sub(Duration::from_secs_f64(wall_us * 1e-6) + Duration::from_millis(1))
+        .unwrap_or(end);
+    stalls
+        .iter()
+        .filter(|s| s.start < end && s.end > start)
+        .max_by_key(|s| s.end - s.start)
 }
 
 /// The share of CPU time stolen between two `/proc/stat` readings (%).
@@ -129,6 +286,8 @@ struct Run {
     wall: Vec<f64>,
     /// The control thread's CPU time over each step (µs).
     cpu: Vec<f64>,
+    /// When each step's record reached the bench, just after the step.
+    ends: Vec<Instant>,
     /// The joint accelerations commanded at each step, as bits: with the same commands
     /// the closed loop, and so every step's problem, is the same.
     plan: Vec<[u64; 6]>,
@@ -151,7 +310,7 @@ fn run_once(scenario: &dyn Scenario, args: &Args) -> anyhow::Result<Run> {
         rehearse: args.rehearse,
         ..Default::default()
     };
-    let (mut wall, mut cpu, mut plan) = (Vec::new(), Vec::new(), Vec::new());
+    let (mut wall, mut cpu, mut plan, mut ends) = (Vec::new(), Vec::new(), Vec::new(), Vec::new());
     let steal_before = steal_ticks(CONTROL_CPU);
     let result = run(
         scenario,
@@ -160,12 +319,14 @@ fn run_once(scenario: &dyn Scenario, args: &Args) -> anyhow::Result<Run> {
             wall.push(r.solve_us);
             cpu.push(r.solve_cpu_us);
             plan.push(r.u.map(f64::to_bits));
+            ends.push(Instant::now());
         },
         &mut |_| {},
     )?;
     Ok(Run {
         wall,
         cpu,
+        ends,
         plan,
         misses: result.summary.deadline_misses,
         budget: result.summary.work_budget_steps,
@@ -253,9 +414,15 @@ fn main() {
         .map(|n| n.get())
         .unwrap_or(1);
     let stop = Arc::new(AtomicBool::new(false));
+    let stalls = Arc::new(Mutex::new(Vec::new()));
     let stressor = (!args.no_stress && cpus > 1).then(|| {
-        let stop = stop.clone();
-        std::thread::spawn(move || stress(stop, 1))
+        let (stop, stalls) = (stop.clone(), stalls.clone());
+        std::thread::spawn(move || stress(stop, 1, stalls))
+    });
+    let interrupts = Arc::new(Mutex::new(InterruptLog::default()));
+    let watcher = (cpus > 1).then(|| {
+        let (stop, log) = (stop.clone(), interrupts.clone());
+        std::thread::spawn(move || watch_interrupts(stop, 1, log))
     });
     let rt = make_current_thread_realtime(50, Some(CONTROL_CPU));
     println!(
@@ -301,7 +468,8 @@ fn main() {
         }
     }
     stop.store(true, Ordering::Relaxed);
-    if let Some(h) = stressor {
+    let stressor_ran = stressor.is_some();
+    for h in [stressor, watcher].into_iter().flatten() {
         let _ = h.join();
     }
     for (scenario, done) in scenarios.iter().zip(&runs) {
@@ -329,18 +497,56 @@ fn main() {
         all_runs.extend(refs);
     }
     print_line("all", &all_wall, &all_cpu, &all_own, &all_runs);
+    let stalls = stalls
+        .lock()
+        .map(|mut v| std::mem::take(&mut *v))
+        .unwrap_or_default();
+    let interrupts = interrupts
+        .lock()
+        .map(|mut l| std::mem::take(&mut *l))
+        .unwrap_or_default();
+    let (mut long, mut stood_still) = (0, 0);
     for ((scenario, done), own) in scenarios.iter().zip(&runs).zip(&owns) {
         for (i, r) in done.iter().enumerate() {
             for (k, w) in r.wall.iter().enumerate().filter(|(_, w)| **w > 2000.0) {
+                long += 1;
+                let on_cpu1 = match stall_during(&stalls, r.ends[k], *w) {
+                    Some(s) => {
+                        stood_still += 1;
+                        format!(
+                            "CPU 1 stood still {:.1} ms over it (its thread's CPU clock ran {:.1} ms of that)",
+                            (s.end - s.start).as_secs_f64() * 1e3,
+                            s.cpu.as_secs_f64() * 1e3
+                        )
+                    }
+                    None if stressor_ran => "CPU 1 ran on".to_string(),
+                    None => "CPU 1 not watched".to_string(),
+                };
                 println!(
-                    "over 2 ms: {} step {k} in run {}: {w:.0} µs (cpu {:.0} µs), its fastest run {:.0} µs",
+                    "over 2 ms: {} step {k} in run {}: {w:.0} µs (cpu {:.0} µs), its fastest run {:.0} µs; {on_cpu1}; CPU 0's interrupts over it: {}",
                     scenario.name(),
                     i + 1,
                     r.cpu[k],
-                    own[k]
+                    own[k],
+                    interrupts_during(&interrupts, r.ends[k], *w)
                 );
             }
         }
+    }
+    if stressor_ran {
+        let longest = stalls
+            .iter()
+            .map(|s| s.end - s.start)
+            .max()
+            .unwrap_or_default();
+        println!(
+            "CPU 1's stress thread stood still {} times for {} ms or more during the bench \
+             (longest {:.1} ms); {stood_still} of the {long} steps over 2 ms fell in such a \
+             stretch",
+            stalls.len(),
+            STALL_MIN.as_millis(),
+            longest.as_secs_f64() * 1e3
+        );
     }
     println!(
         "steps: control steps of one run; wall (mean to >2 ms): µs per control step on the \

@@ -21,10 +21,14 @@
 //!
 //! By default the steps run back to back, with caches and branch predictors warm from the
 //! step before. `--paced` runs one step every Ts of wall time, as `teleop run` does: the
-//! thread sleeps in between and the next step starts cold, which on a virtual machine
-//! costs about twice the time.
+//! thread waits in between and, unless it rehearses the step just before (`--rehearse`),
+//! the step starts cold, which on a virtual machine costs about twice the time.
+//! `--alternate` measures that cost pair by pair: each run is two closed loops in which
+//! every other step waits as live, the other phase in the second, so every step is timed
+//! both ways within minutes, on a machine whose speed drifts from one minute to the next.
 //!
-//! `cargo bench -p teleop-host --bench control_timing [-- --no-stress] [--runs R] [--paced]`
+//! `cargo bench -p teleop-host --bench control_timing [-- --no-stress] [--runs R]
+//! [--paced | --alternate] [--rehearse]`
 
 use std::sync::atomic::{AtomicBool, Ordering};
 use std::sync::{Arc, Mutex};
@@ -34,7 +38,7 @@ use teleop_host::live::rt::{
     make_current_thread_realtime, pin_current_thread, steal_ticks, thread_cpu_time,
 };
 use teleop_host::scenario::{start_pose, PaperScenario, SampledScenario, Scenario, RECORDED_CLIPS};
-use teleop_host::sim::{run, SimOptions, TimeStats};
+use teleop_host::sim::{run, Pacing, SimOptions, TimeStats};
 
 /// A stretch of wall time in which the stress thread on CPU 1 made no progress: evidence,
 /// when it covers a long control step on CPU 0, that the whole virtual machine stood still.
@@ -227,6 +231,8 @@ struct Args {
     /// One control step every Ts of wall time, as the live loop runs, instead of back to
     /// back.
     paced: bool,
+    /// Every other step paced, in two closed loops of opposite phase per run.
+    alternate: bool,
     /// Rehearse each step shortly before it, as the live loop does.
     rehearse: bool,
 }
@@ -240,9 +246,14 @@ usage: cargo bench -p teleop-host --bench control_timing [-- OPTIONS]
   --paced       one control step every Ts (100 ms) of wall time, as `teleop run` steps,
                 instead of back to back: the caches and predictors go cold in between, as
                 they do live (1300 steps take 130 s a run)
+  --alternate   pace every other step as --paced does and run the rest back to back, in
+                two closed loops per run with opposite phases, and compare each step's
+                paced time with its time back to back (a run takes half as long as a
+                paced one)
   --rehearse    rehearse every step on the last state, untimed, as `teleop run` does
-                (with --paced: 5 ms before the step, then awake until it), so that the
-                step starts warm
+                (when paced: from 5 ms before the step, again and again while one more
+                fits, the step then starting straight after the last), so that the step
+                starts warm
   --help        this text";
 
 /// Parses the arguments after `--`; `--bench`, which cargo adds, is ignored.
@@ -251,6 +262,7 @@ fn parse_args() -> Result<Option<Args>, String> {
         no_stress: false,
         runs: 0,
         paced: false,
+        alternate: false,
         rehearse: false,
     };
     let mut it = std::env::args().skip(1);
@@ -259,6 +271,7 @@ fn parse_args() -> Result<Option<Args>, String> {
             "--bench" => {}
             "--no-stress" => args.no_stress = true,
             "--paced" => args.paced = true,
+            "--alternate" => args.alternate = true,
             "--rehearse" => args.rehearse = true,
             "--runs" => {
                 let v = it.next().ok_or("--runs needs a number")?;
@@ -274,8 +287,11 @@ fn parse_args() -> Result<Option<Args>, String> {
             other => return Err(format!("unknown argument '{other}'")),
         }
     }
+    if args.paced && args.alternate {
+        return Err("--paced and --alternate are two ways to pace: give one".into());
+    }
     if args.runs == 0 {
-        args.runs = if args.paced { 1 } else { 5 };
+        args.runs = if args.paced || args.alternate { 1 } else { 5 };
     }
     Ok(Some(args))
 }
@@ -301,12 +317,12 @@ struct Run {
     steal: Option<f64>,
 }
 
-/// Runs `scenario` once in closed loop, timing every control step, paced and rehearsed as
-/// `args` ask.
-fn run_once(scenario: &dyn Scenario, args: &Args) -> anyhow::Result<Run> {
+/// Runs `scenario` once in closed loop, timing every control step, paced as `pacing` says
+/// and rehearsed as `args` ask.
+fn run_once(scenario: &dyn Scenario, args: &Args, pacing: Pacing) -> anyhow::Result<Run> {
     let options = SimOptions {
         duration: scenario.duration(),
-        paced: args.paced,
+        pacing,
         rehearse: args.rehearse,
         ..Default::default()
     };
@@ -340,6 +356,60 @@ fn own_times(runs: &[Run]) -> Vec<f64> {
     (0..runs[0].wall.len())
         .map(|k| runs.iter().map(|r| r.wall[k]).fold(f64::INFINITY, f64::min))
         .collect()
+}
+
+/// The paired comparison of `--alternate`: per scenario, the mean of the steps that
+/// waited as live and of the same steps run back to back, and their ratio. The runs of a
+/// scenario come in pairs of phase 0 then 1; the first step never waits and is left out.
+fn print_pairs(scenarios: &[Box<dyn Scenario>], runs: &[Vec<Run>]) {
+    println!(
+        "\n{:<40} {:>6} {:>11} {:>13} {:>6}",
+        "scenario", "pairs", "paced µs", "back to back", "ratio"
+    );
+    let (mut all_paced, mut all_b2b, mut all_n) = (0.0, 0.0, 0);
+    for (scenario, done) in scenarios.iter().zip(runs) {
+        let (mut paced, mut b2b, mut n) = (0.0, 0.0, 0);
+        for pair in done.chunks_exact(2) {
+            for k in 1..pair[0].wall.len() {
+                // Phase 0 waits at even steps, phase 1 at odd ones.
+                let (waited, straight) = if k % 2 == 0 {
+                    (pair[0].wall[k], pair[1].wall[k])
+                } else {
+                    (pair[1].wall[k], pair[0].wall[k])
+                };
+                paced += waited;
+                b2b += straight;
+                n += 1;
+            }
+        }
+        if n > 0 {
+            println!(
+                "{:<40} {:>6} {:>11.0} {:>13.0} {:>6.2}",
+                scenario.name(),
+                n,
+                paced / n as f64,
+                b2b / n as f64,
+                paced / b2b
+            );
+        }
+        all_paced += paced;
+        all_b2b += b2b;
+        all_n += n;
+    }
+    if all_n > 0 {
+        println!(
+            "{:<40} {:>6} {:>11.0} {:>13.0} {:>6.2}",
+            "all",
+            all_n,
+            all_paced / all_n as f64,
+            all_b2b / all_n as f64,
+            all_paced / all_b2b
+        );
+    }
+    println!(
+        "pairs: steps timed both ways; paced: the mean of those steps where they waited as \
+         live; back to back: the same steps where they followed the step before at once"
+    );
 }
 
 /// The table's header line.
@@ -432,11 +502,13 @@ fn main() {
         rt.locked,
         stressor.is_some(),
         args.runs,
-        match (args.paced, args.rehearse) {
-            (true, true) => "a step every Ts as live, each rehearsed 5 ms before it",
-            (true, false) => "a step every Ts, not rehearsed",
-            (false, true) => "steps back to back, each rehearsed first",
-            (false, false) => "steps back to back",
+        match (args.paced, args.alternate, args.rehearse) {
+            (true, _, true) => "a step every Ts as live, each rehearsed from 5 ms before it",
+            (true, _, false) => "a step every Ts, not rehearsed",
+            (_, true, true) => "every other step paced as live and rehearsed, in two phases",
+            (_, true, false) => "every other step paced as live, not rehearsed, in two phases",
+            (_, _, true) => "steps back to back, each rehearsed first",
+            _ => "steps back to back",
         }
     );
     let data = std::path::Path::new(env!("CARGO_MANIFEST_DIR")).join("../tests/data/mocap");
@@ -455,16 +527,28 @@ fn main() {
     for pass in 0..args.runs {
         eprintln!("run {} of {}", pass + 1, args.runs);
         for (scenario, done) in scenarios.iter().zip(&mut runs) {
-            match run_once(scenario.as_ref(), &args) {
-                Ok(r) => done.push(r),
-                Err(e) => {
-                    eprintln!("control_timing: {} failed: {e:#}", scenario.name());
-                    std::process::exit(1);
+            let pacings: &[Pacing] = if args.alternate {
+                &[
+                    Pacing::Alternate { phase: 0 },
+                    Pacing::Alternate { phase: 1 },
+                ]
+            } else if args.paced {
+                &[Pacing::Live]
+            } else {
+                &[Pacing::BackToBack]
+            };
+            for &pacing in pacings {
+                match run_once(scenario.as_ref(), &args, pacing) {
+                    Ok(r) => done.push(r),
+                    Err(e) => {
+                        eprintln!("control_timing: {} failed: {e:#}", scenario.name());
+                        std::process::exit(1);
+                    }
                 }
+                // A real-time thread busy for most of a second is throttled by the kernel
+                // (sched_rt_runtime_us): a pause keeps that stall out of the figures.
+                std::thread::sleep(Duration::from_millis(100));
             }
-            // A real-time thread busy for most of a second is throttled by the kernel
-            // (sched_rt_runtime_us): a pause keeps that stall out of the figures.
-            std::thread::sleep(Duration::from_millis(100));
         }
     }
     stop.store(true, Ordering::Relaxed);
@@ -497,6 +581,9 @@ fn main() {
         all_runs.extend(refs);
     }
     print_line("all", &all_wall, &all_cpu, &all_own, &all_runs);
+    if args.alternate {
+        print_pairs(&scenarios, &runs);
+    }
     let stalls = stalls
         .lock()
         .map(|mut v| std::mem::take(&mut *v))

@@ -33,14 +33,43 @@ pub struct SimOptions {
     /// cover the steps done.
     pub stop: Option<Arc<AtomicBool>>,
     /// Before every step after the first, rehearse the previous step's computation on its
-    /// state and forecast ([`Mpc::rehearse`], untimed), as `teleop run` does shortly before
-    /// each sample; with the arm in process the plans are the same with or without it.
+    /// state and forecast ([`Mpc::rehearse`], untimed), as `teleop run` does before each
+    /// sample (when the step waits: from the lead before it, while one more fits; back to
+    /// back: once); with the arm in process the plans are the same with or without it.
     pub rehearse: bool,
-    /// One step every Ts of wall time, as `teleop run` steps (the thread sleeps in between;
-    /// with `rehearse`, the rehearsal runs [`rehearsal_lead`](crate::live::rehearsal_lead)
-    /// before each step and the thread then spins until it), instead of as fast as the CPU
-    /// allows. For timing the arm in process; the emulated arm keeps wall time itself.
-    pub paced: bool,
+    /// How the steps are spaced in wall time. For timing the arm in process; the emulated
+    /// arm keeps wall time itself.
+    pub pacing: Pacing,
+}
+
+/// How a simulation spaces its control steps in wall time.
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub enum Pacing {
+    /// As fast as the CPU allows, each step straight after the one before.
+    BackToBack,
+    /// One step every Ts, waiting as `teleop run` does between samples
+    /// ([`wait_for_sample`](crate::live::wait_for_sample): asleep, or with `rehearse`
+    /// rehearsing from [`rehearsal_lead`](crate::live::rehearsal_lead) before the step).
+    Live,
+    /// Every other step waits as under `Live` (a period after the step before), the others
+    /// run back to back: steps `phase`, `phase + 2`, … wait (phase 0 or 1). Two runs of
+    /// opposite phases time every step both ways, minutes apart at most, for a paired
+    /// comparison on a machine whose speed drifts.
+    Alternate {
+        /// The first step that waits (0 or 1).
+        phase: usize,
+    },
+}
+
+impl Pacing {
+    /// True when step `step` waits for its sample as the live loop does.
+    fn waits(self, step: usize) -> bool {
+        match self {
+            Pacing::BackToBack => false,
+            Pacing::Live => step > 0,
+            Pacing::Alternate { phase } => step > 0 && (step + phase) % 2 == 0,
+        }
+    }
 }
 
 /// Where the simulated UR5 of a simulation runs.
@@ -77,7 +106,7 @@ impl Default for SimOptions {
             arm: SimArm::InProcess,
             stop: None,
             rehearse: false,
-            paced: false,
+            pacing: Pacing::BackToBack,
         }
     }
 }
@@ -389,7 +418,7 @@ pub fn run(
             }
             _ => false,
         };
-        if options.paced && step > 0 {
+        if options.pacing.waits(step) {
             // The step (and its rehearsal) waits as the live loop's does.
             crate::live::wait_for_sample(next_step, lead, rehearse_last);
             next_step = next_step.max(Instant::now()) + period;

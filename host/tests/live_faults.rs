@@ -453,29 +453,42 @@ fn deadline_miss_sends_the_previous_plans_next_input_and_is_logged() {
     );
 }
 
-/// TEST STAND-IN that records the order of its steps and rehearsals.
+/// TEST STAND-IN that records its steps (`S`) and rehearsals (`R`), each with its start
+/// and end; a rehearsal takes `REHEARSAL` of busy time, as a real one computes.
 struct Recording {
-    events: Arc<Mutex<Vec<char>>>,
+    events: Arc<Mutex<Vec<(char, Instant, Instant)>>>,
 }
+
+/// How long a rehearsal of [`Recording`] keeps the CPU busy.
+const REHEARSAL: Duration = Duration::from_micros(300);
 
 impl Controller for Recording {
     fn step(&mut self, _s: &RobotState, _f: &[HandPose]) -> Result<SpeedPlan, ControlError> {
-        self.events.lock().unwrap().push('S');
+        let now = Instant::now();
+        self.events.lock().unwrap().push(('S', now, now));
         Ok(SpeedPlan {
             now: Joints::zeros(),
             next: Joints::zeros(),
         })
     }
     fn rehearse(&mut self) -> bool {
-        self.events.lock().unwrap().push('R');
+        let start = Instant::now();
+        while start.elapsed() < REHEARSAL {
+            std::hint::spin_loop();
+        }
+        self.events
+            .lock()
+            .unwrap()
+            .push(('R', start, Instant::now()));
         true
     }
 }
 
-/// The loop rehearses once between every two samples (a little before the second), so
-/// that each sample starts warm.
+/// Between every two samples the loop rehearses again and again, from a little before the
+/// second until no further rehearsal fits, and the sample starts straight after the last
+/// one: so that each sample starts warm.
 #[test]
-fn the_loop_rehearses_once_before_every_sample() {
+fn the_loop_rehearses_until_just_before_every_sample() {
     let (_emu, client) = e_series_and_client();
     let mut config = LiveConfig::default();
     config.control.ts = 0.05; // the shortest Ts with a rehearsal
@@ -498,12 +511,27 @@ fn the_loop_rehearses_once_before_every_sample() {
         },
     );
     let stats = lp.run(Some(40));
-    let events: String = events.lock().unwrap().iter().collect();
-    let from_first = &events[events.find('S').expect("the controller stepped")..];
-    assert!(from_first.matches('S').count() >= 10, "{events}");
-    assert!(
-        !from_first.contains("SS") && !from_first.contains("RR"),
-        "one rehearsal between two samples: {events}"
-    );
+    let events = events.lock().unwrap().clone();
+    let first = events
+        .iter()
+        .position(|e| e.0 == 'S')
+        .expect("the controller stepped");
+    let samples: Vec<usize> = (first..events.len())
+        .filter(|&i| events[i].0 == 'S')
+        .collect();
+    assert!(samples.len() >= 10, "{} samples", samples.len());
+    for pair in samples.windows(2) {
+        let between = &events[pair[0] + 1..pair[1]];
+        assert!(
+            between.len() >= 3 && between.iter().all(|e| e.0 == 'R'),
+            "rehearsals again and again between two samples, not {}",
+            between.iter().map(|e| e.0).collect::<String>()
+        );
+        let gap = events[pair[1]].1 - between.last().unwrap().2;
+        assert!(
+            gap < Duration::from_millis(1),
+            "the sample started {gap:?} after the last rehearsal"
+        );
+    }
     assert_eq!(stats.rehearsal_overruns, 0, "{stats:?}");
 }

@@ -111,42 +111,66 @@ pub struct Diagnostics {
     pub status: &'static str,
 }
 
-/// How long before a sample the loop rehearses it ([`Controller::rehearse`]) at a sample
-/// time `ts` (s): 5 ms, enough for a rehearsal of the slowest sample (its QP work is
+/// How long before a sample the loop starts rehearsing it ([`Controller::rehearse`]) at a
+/// sample time `ts` (s): 5 ms, enough for a rehearsal of the slowest sample (its QP work is
 /// bounded; a cold one takes up to about 1.5 ms) after a sleep that overshoots by a
 /// millisecond or more. `None` (no rehearsal) when Ts is under 50 ms: the lead would then
-/// be a tenth of the period or more. From the rehearsal to the sample the loop stays
-/// awake: on a virtual machine even 3 ms of sleep give the host time to take the core
-/// and its caches.
+/// be a tenth of the period or more.
 pub fn rehearsal_lead(ts: f64) -> Option<Duration> {
     (ts >= 0.05).then_some(Duration::from_millis(5))
 }
 
-/// Waits until `t` awake, yielding the CPU to any thread of the same priority at every
-/// turn: the UR client's reader threads run on the control thread's CPU at its real-time
-/// priority, and a plain spin would hold off the robot's state until `t`.
-fn spin_until(t: Instant) {
-    while Instant::now() < t {
-        std::thread::yield_now();
-    }
-}
+/// How much longer than the one before it a rehearsal is allowed to take when
+/// [`wait_for_sample`] decides whether another fits before the sample.
+const REHEARSAL_SPREAD: f64 = 1.5;
+/// Time [`wait_for_sample`] keeps free besides, for a clock reading and a yield.
+const REHEARSAL_MARGIN: Duration = Duration::from_micros(50);
 
-/// Waits for the sample due at `next`. With a `lead`, sleeps until that long before it and
-/// calls `rehearse`; after a rehearsal that ran (it returns true) the wait goes on awake,
-/// otherwise asleep. Returns true when the rehearsal ended after `next` (the sample then
-/// starts late by the overrun).
+/// Waits for the sample due at `next`, and returns when it should start.
+///
+/// Without a `lead`, or when less than the lead is left, it sleeps until `next`. Otherwise
+/// it sleeps until `lead` before `next` and calls `rehearse`; when that ran (it returns
+/// true), it rehearses again and again, yielding the CPU in between, while one more
+/// rehearsal fits before `next` ([`REHEARSAL_SPREAD`] times the last one's length, plus
+/// [`REHEARSAL_MARGIN`]). Each rehearsal is the same work, so the last one's length tells
+/// the next one's. The sample then starts straight after the last rehearsal, early by at
+/// most that allowance (a fraction of a millisecond, against the robot state's 2 ms to
+/// 8 ms).
+///
+/// Why it does not wait out the rest: whatever the control thread does between a
+/// rehearsal and the sample costs the sample its warm caches and predictors. On a virtual
+/// machine, with every step timed both paced and back to back (`control_timing --
+/// --alternate`), a paced step took 1.8 times its time back to back after a plain sleep,
+/// and 1.03 times with these rehearsals. Measured the same way, a loop that rehearsed
+/// once, 5 ms before the sample, and waited out the rest awake took 1.7 times, and one
+/// that rehearsed until a few hundred µs before it and waited out those 1.15 times.
+///
+/// Each yield lets the UR client's reader threads, which share the control thread's CPU
+/// and real-time priority, deliver the robot's state; a rehearsal holds them off for its
+/// length, as a sample does. Returns true when a rehearsal ended after `next`: the sample
+/// then starts late by the overrun.
 pub fn wait_for_sample(
     next: Instant,
     lead: Option<Duration>,
-    rehearse: impl FnOnce() -> bool,
+    mut rehearse: impl FnMut() -> bool,
 ) -> bool {
     let rehearse_at = lead.and_then(|lead| next.checked_sub(lead));
     if let Some(at) = rehearse_at.filter(|at| *at > Instant::now()) {
         std::thread::sleep(at.saturating_duration_since(Instant::now()));
+        let mut started = Instant::now();
         if rehearse() {
-            let late = Instant::now() > next;
-            spin_until(next);
-            return late;
+            let mut last = started.elapsed();
+            loop {
+                started = Instant::now();
+                if started + last.mul_f64(REHEARSAL_SPREAD) + REHEARSAL_MARGIN >= next {
+                    return started > next;
+                }
+                std::thread::yield_now();
+                if !rehearse() {
+                    break;
+                }
+                last = started.elapsed();
+            }
         }
     }
     std::thread::sleep(next.saturating_duration_since(Instant::now()));

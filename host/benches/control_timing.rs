@@ -235,6 +235,8 @@ struct Args {
     alternate: bool,
     /// Rehearse each step shortly before it, as the live loop does.
     rehearse: bool,
+    /// Instead of the scenarios, time an empty loop on the control thread for this long.
+    empty_loop: Option<Duration>,
 }
 
 const USAGE: &str = "\
@@ -254,6 +256,10 @@ usage: cargo bench -p teleop-host --bench control_timing [-- OPTIONS]
                 (when paced: from 5 ms before the step, again and again while one more
                 fits, the step then starting straight after the last), so that the step
                 starts warm
+  --empty-loop S
+                instead of the scenarios, spin an empty loop on the control thread for S
+                seconds (1..=3600, in half-second pieces 100 ms apart) and count the
+                stretches it was stopped: what the machine takes from any step
   --help        this text";
 
 /// Parses the arguments after `--`; `--bench`, which cargo adds, is ignored.
@@ -264,6 +270,7 @@ fn parse_args() -> Result<Option<Args>, String> {
         paced: false,
         alternate: false,
         rehearse: false,
+        empty_loop: None,
     };
     let mut it = std::env::args().skip(1);
     while let Some(a) = it.next() {
@@ -282,6 +289,17 @@ fn parse_args() -> Result<Option<Args>, String> {
                     .ok_or_else(|| {
                         format!("--runs takes a whole number from 1 to 100, not '{v}'")
                     })?;
+            }
+            "--empty-loop" => {
+                let v = it.next().ok_or("--empty-loop needs a number of seconds")?;
+                let secs: u64 = v
+                    .parse()
+                    .ok()
+                    .filter(|s| (1..=3600).contains(s))
+                    .ok_or_else(|| {
+                        format!("--empty-loop takes whole seconds from 1 to 3600, not '{v}'")
+                    })?;
+                args.empty_loop = Some(Duration::from_secs(secs));
             }
             "-h" | "--help" => return Ok(None),
             other => return Err(format!("unknown argument '{other}'")),
@@ -412,6 +430,66 @@ fn print_pairs(scenarios: &[Box<dyn Scenario>], runs: &[Vec<Run>]) {
     );
 }
 
+/// Lower ends (µs) of the classes of [`empty_loop`]'s gaps.
+const GAP_CLASSES_US: [u64; 6] = [100, 500, 1000, 2000, 5000, 10_000];
+
+/// Spins an empty loop reading the clock for `total` (in half-second pieces with 100 ms
+/// of sleep between, so that the kernel never throttles the real-time thread) and prints
+/// how often consecutive readings were [`GAP_CLASSES_US`] or more apart, with the longest
+/// gap and its CPU time: the time the machine took from the thread while it computed
+/// nothing, which a control step in its place would have lost too.
+fn empty_loop(total: Duration) {
+    let piece = Duration::from_millis(500);
+    let mut counts = [0u64; GAP_CLASSES_US.len()];
+    // The longest gap, and over the stretch from the CPU clock reading before it to the
+    // one after: the wall time and the thread's CPU time.
+    let (mut longest, mut stretch, mut stretch_cpu) =
+        (Duration::ZERO, Duration::ZERO, Duration::ZERO);
+    let mut spun = Duration::ZERO;
+    while spun < total {
+        let start = Instant::now();
+        let mut last = start;
+        let (mut last_cpu, mut last_cpu_at) = (thread_cpu_time(), start);
+        while last - start < piece {
+            let now = Instant::now();
+            let gap = now - last;
+            if gap >= Duration::from_micros(GAP_CLASSES_US[0]) {
+                let now_cpu = thread_cpu_time();
+                let us = gap.as_micros() as u64;
+                for (c, lo) in counts.iter_mut().zip(GAP_CLASSES_US) {
+                    *c += u64::from(us >= lo);
+                }
+                if gap > longest {
+                    longest = gap;
+                    stretch = now - last_cpu_at;
+                    stretch_cpu = match (last_cpu, now_cpu) {
+                        (Some(a), Some(b)) => b.saturating_sub(a),
+                        _ => Duration::ZERO,
+                    };
+                }
+                (last_cpu, last_cpu_at) = (now_cpu, Instant::now());
+            }
+            last = now;
+        }
+        spun += last - start;
+        std::thread::sleep(Duration::from_millis(100));
+    }
+    let classes: Vec<String> = GAP_CLASSES_US
+        .iter()
+        .zip(counts)
+        .map(|(lo, c)| format!("≥ {} ms: {c}", *lo as f64 / 1000.0))
+        .collect();
+    println!(
+        "empty loop on the control thread, {:.0} s: gaps between clock readings {}; longest \
+         {:.2} ms, in a stretch of {:.2} ms over which the thread's CPU clock ran {:.2} ms",
+        spun.as_secs_f64(),
+        classes.join(", "),
+        longest.as_secs_f64() * 1e3,
+        stretch.as_secs_f64() * 1e3,
+        stretch_cpu.as_secs_f64() * 1e3
+    );
+}
+
 /// The table's header line.
 fn print_header() {
     println!(
@@ -511,6 +589,14 @@ fn main() {
             _ => "steps back to back",
         }
     );
+    if let Some(total) = args.empty_loop {
+        empty_loop(total);
+        stop.store(true, Ordering::Relaxed);
+        for h in [stressor, watcher].into_iter().flatten() {
+            let _ = h.join();
+        }
+        return;
+    }
     let data = std::path::Path::new(env!("CARGO_MANIFEST_DIR")).join("../tests/data/mocap");
     let mut scenarios: Vec<Box<dyn Scenario>> = vec![Box::new(PaperScenario::new())];
     for clip in RECORDED_CLIPS {

@@ -131,11 +131,10 @@ const REHEARSAL_MARGIN: Duration = Duration::from_micros(50);
 /// Without a `lead`, or when less than the lead is left, it sleeps until `next`. Otherwise
 /// it sleeps until `lead` before `next` and calls `rehearse`; when that ran (it returns
 /// true), it rehearses again and again, yielding the CPU in between, while one more
-/// rehearsal fits before `next` ([`REHEARSAL_SPREAD`] times the last one's length, plus
-/// [`REHEARSAL_MARGIN`]). Each rehearsal is the same work, so the last one's length tells
-/// the next one's. The sample then starts straight after the last rehearsal, early by at
-/// most that allowance (a fraction of a millisecond, against the robot state's 2 ms to
-/// 8 ms).
+/// rehearsal fits before `next` (1.5 times the last one's length, plus 50 µs). Each
+/// rehearsal is the same work, so the last one's length tells the next one's. The sample
+/// then starts straight after the last rehearsal, early by at most that allowance (a
+/// fraction of a millisecond, against the robot state's 2 ms to 8 ms).
 ///
 /// Why it does not wait out the rest: whatever the control thread does between a
 /// rehearsal and the sample costs the sample its warm caches and predictors. On a virtual

@@ -28,7 +28,7 @@
 //! both ways within minutes, on a machine whose speed drifts from one minute to the next.
 //!
 //! `cargo bench -p teleop-host --bench control_timing [-- --no-stress] [--runs R]
-//! [--paced | --alternate] [--rehearse]`
+//! [--paced | --alternate] [--rehearse] | [-- --empty-loop S [--no-stress]]`
 
 use std::sync::atomic::{AtomicBool, Ordering};
 use std::sync::{Arc, Mutex};
@@ -104,9 +104,13 @@ fn stress(stop: Arc<AtomicBool>, cpu: usize, stalls: Arc<Mutex<Vec<Stall>>>) {
 struct InterruptLog {
     /// The counters' names (`LOC`, `CAL`, `softirq TIMER`, ...), in file order.
     names: Vec<String>,
-    /// Each reading's time and the counters that rose since the one before: (index into
-    /// `names`, increase).
+    /// Each reading's time and the counters that rose since the one before (none, at
+    /// times): (index into `names`, increase). Cleared after every closed-loop run, once its long steps are
+    /// described.
     readings: Vec<(Instant, Vec<(usize, u64)>)>,
+    /// When the watcher stopped reading (a counter line came or went): steps after it are
+    /// not watched.
+    stopped: Option<Instant>,
 }
 
 /// CPU 0's count of every interrupt and softirq, named, in file order; empty if the files
@@ -117,13 +121,18 @@ fn cpu0_interrupts() -> Vec<(String, u64)> {
         let Ok(text) = std::fs::read_to_string(file) else {
             continue;
         };
-        for line in text.lines().skip(1) {
+        let mut lines = text.lines();
+        let cpus = lines.next().map_or(0, |h| h.split_whitespace().count());
+        for line in lines {
             let mut fields = line.split_whitespace();
-            let (Some(name), Some(count)) = (fields.next(), fields.next()) else {
-                continue;
-            };
-            if let Ok(count) = count.parse() {
-                counts.push((format!("{prefix}{}", name.trim_end_matches(':')), count));
+            let Some(name) = fields.next() else { continue };
+            let per_cpu: Vec<u64> = fields.take(cpus).map_while(|f| f.parse().ok()).collect();
+            // Lines with one number for the whole machine (ERR, MIS) are not CPU 0's.
+            if cpus > 0 && per_cpu.len() == cpus {
+                counts.push((
+                    format!("{prefix}{}", name.trim_end_matches(':')),
+                    per_cpu[0],
+                ));
             }
         }
     }
@@ -140,8 +149,12 @@ fn watch_interrupts(stop: Arc<AtomicBool>, cpu: usize, log: Arc<Mutex<InterruptL
     while !stop.load(Ordering::Relaxed) {
         std::thread::sleep(Duration::from_millis(1));
         let now = cpu0_interrupts();
-        if now.len() != last.len() {
-            break; // a line came or went: the indices no longer match
+        if now.len() != last.len() || now.is_empty() {
+            // A line came or went: the indices no longer match.
+            if let Ok(mut l) = log.lock() {
+                l.stopped = Some(Instant::now());
+            }
+            break;
         }
         let rose: Vec<(usize, u64)> = now
             .iter()
@@ -150,35 +163,39 @@ fn watch_interrupts(stop: Arc<AtomicBool>, cpu: usize, log: Arc<Mutex<InterruptL
             .filter(|(_, (a, b))| a.1 > b.1)
             .map(|(i, (a, b))| (i, a.1 - b.1))
             .collect();
-        if !rose.is_empty() {
-            if let Ok(mut l) = log.lock() {
-                l.readings.push((Instant::now(), rose));
-            }
+        // Kept even when nothing rose: a step with no reading over it was not watched.
+        if let Ok(mut l) = log.lock() {
+            l.readings.push((Instant::now(), rose));
         }
         last = now;
     }
 }
 
 /// The interrupts CPU 0 took during a control step of `wall_us` that ended by `end`, give
-/// or take the log's millisecond: `name ×count`, most first.
+/// or take the log's millisecond: `name ×count`, most first (`none`, or `not watched`).
 fn interrupts_during(log: &InterruptLog, end: Instant, wall_us: f64) -> String {
     let start = end
         .checked_sub(Duration::from_secs_f64(wall_us * 1e-6))
         .unwrap_or(end);
-    let (from, to) = (
-        start.checked_sub(Duration::from_millis(1)).unwrap_or(start),
-        end + Duration::from_millis(2),
-    );
+    if log.names.is_empty() || log.stopped.is_some_and(|t| t < end) {
+        return "not watched".into();
+    }
+    // A reading covers the millisecond or so before it.
+    let to = end + Duration::from_micros(1500);
     let mut totals = vec![0u64; log.names.len()];
-    for (at, rose) in log
+    let mut read = false;
+    for (_, rose) in log
         .readings
         .iter()
-        .filter(|(at, _)| *at > from && *at <= to)
+        .filter(|(at, _)| *at > start && *at <= to)
     {
-        let _ = at;
+        read = true;
         for &(i, d) in rose {
             totals[i] += d;
         }
+    }
+    if !read {
+        return "not read (the watcher on CPU 1 did not run meanwhile)".into();
     }
     let mut named: Vec<(u64, &str)> = totals
         .iter()
@@ -195,6 +212,53 @@ fn interrupts_during(log: &InterruptLog, end: Instant, wall_us: f64) -> String {
         .map(|(d, n)| format!("{n} ×{d}"))
         .collect::<Vec<_>>()
         .join(", ")
+}
+
+/// Notes in `run` what CPU 1 saw during each of its steps over 2 ms, then empties the
+/// interrupt log, so that it holds one run at most.
+fn describe_long_steps(
+    run: &mut Run,
+    stalls: &Mutex<Vec<Stall>>,
+    interrupts: &Mutex<InterruptLog>,
+    stress_ran: bool,
+) {
+    let (Ok(stalls), Ok(mut log)) = (stalls.lock(), interrupts.lock()) else {
+        return;
+    };
+    for (k, w) in run.wall.iter().enumerate().filter(|(_, w)| **w > 2000.0) {
+        run.long_steps.push((
+            k,
+            cpu1_during(&stalls, run.ends[k], *w, stress_ran),
+            interrupts_during(&log, run.ends[k], *w),
+        ));
+    }
+    log.readings.clear();
+}
+
+/// What CPU 1 saw during a control step of `wall_us` that ended by `end`.
+fn cpu1_during(stalls: &[Stall], end: Instant, wall_us: f64, watched: bool) -> String {
+    match stall_during(stalls, end, wall_us) {
+        Some(s) => {
+            let (wall, cpu) = ((s.end - s.start).as_secs_f64(), s.cpu.as_secs_f64());
+            if cpu >= 0.8 * wall {
+                format!(
+                    "CPU 1 stood still {:.1} ms over it, its thread's CPU clock running on \
+                     ({:.1} ms): stopped below the guest kernel",
+                    wall * 1e3,
+                    cpu * 1e3
+                )
+            } else {
+                format!(
+                    "CPU 1's stress thread made no progress for {:.1} ms over it, running \
+                     {:.1} ms of them (the guest ran something else there)",
+                    wall * 1e3,
+                    cpu * 1e3
+                )
+            }
+        }
+        None if watched => "CPU 1 ran on".into(),
+        None => "CPU 1 not watched".into(),
+    }
 }
 
 /// The longest of `stalls` that overlaps a control step of `wall_us` that ended by `end`
@@ -242,16 +306,18 @@ struct Args {
 const USAGE: &str = "\
 usage: cargo bench -p teleop-host --bench control_timing [-- OPTIONS]
 
-  --no-stress   leave CPU 1 idle (a quiet run) instead of running the stress load on it
+  --no-stress   no stress load on CPU 1 (a quiet run; the interrupt watcher still reads
+                /proc there every millisecond, except with --empty-loop)
   --runs R      run every scenario R times, the scenarios taking turns (default 5, or 1
-                with --paced; 1..=100); the `own` columns take each step's fastest run
+                with --paced or --alternate; 1..=100); the `own` columns take each step's
+                fastest run
   --paced       one control step every Ts (100 ms) of wall time, as `teleop run` steps,
                 instead of back to back: the caches and predictors go cold in between, as
                 they do live (1300 steps take 130 s a run)
   --alternate   pace every other step as --paced does and run the rest back to back, in
                 two closed loops per run with opposite phases, and compare each step's
-                paced time with its time back to back (a run takes half as long as a
-                paced one)
+                paced time with its time back to back (a run takes about as long as a
+                paced one: two loops, each waiting at half the steps)
   --rehearse    rehearse every step on the last state, untimed, as `teleop run` does
                 (when paced: from 5 ms before the step, again and again while one more
                 fits, the step then starting straight after the last), so that the step
@@ -333,6 +399,9 @@ struct Run {
     lowest_z: f64,
     /// Share of the machine's CPU time its hypervisor took during the run (%), if known.
     steal: Option<f64>,
+    /// For each step over 2 ms (its index): what CPU 1 saw meanwhile, and CPU 0's
+    /// interrupts over it.
+    long_steps: Vec<(usize, String, String)>,
 }
 
 /// Runs `scenario` once in closed loop, timing every control step, paced as `pacing` says
@@ -366,6 +435,7 @@ fn run_once(scenario: &dyn Scenario, args: &Args, pacing: Pacing) -> anyhow::Res
         budget: result.summary.work_budget_steps,
         lowest_z: result.summary.min_type1_z_m,
         steal: steal_share(steal_before, steal_ticks(CONTROL_CPU)),
+        long_steps: Vec::new(),
     })
 }
 
@@ -568,11 +638,26 @@ fn main() {
         std::thread::spawn(move || stress(stop, 1, stalls))
     });
     let interrupts = Arc::new(Mutex::new(InterruptLog::default()));
-    let watcher = (cpus > 1).then(|| {
+    let watcher = (cpus > 1 && args.empty_loop.is_none()).then(|| {
         let (stop, log) = (stop.clone(), interrupts.clone());
         std::thread::spawn(move || watch_interrupts(stop, 1, log))
     });
     let rt = make_current_thread_realtime(50, Some(CONTROL_CPU));
+    if let Some(total) = args.empty_loop {
+        println!(
+            "control thread: CPU {:?}, SCHED_FIFO {}, mlockall {}; stress load on CPU 1: {}",
+            rt.cpu,
+            rt.fifo,
+            rt.locked,
+            stressor.is_some()
+        );
+        empty_loop(total);
+        stop.store(true, Ordering::Relaxed);
+        for h in [stressor, watcher].into_iter().flatten() {
+            let _ = h.join();
+        }
+        return;
+    }
     println!(
         "control thread: CPU {:?}, SCHED_FIFO {}, mlockall {}; stress load on CPU 1: {}; {} runs of each scenario, {}",
         rt.cpu,
@@ -589,14 +674,6 @@ fn main() {
             _ => "steps back to back",
         }
     );
-    if let Some(total) = args.empty_loop {
-        empty_loop(total);
-        stop.store(true, Ordering::Relaxed);
-        for h in [stressor, watcher].into_iter().flatten() {
-            let _ = h.join();
-        }
-        return;
-    }
     let data = std::path::Path::new(env!("CARGO_MANIFEST_DIR")).join("../tests/data/mocap");
     let mut scenarios: Vec<Box<dyn Scenario>> = vec![Box::new(PaperScenario::new())];
     for clip in RECORDED_CLIPS {
@@ -624,16 +701,19 @@ fn main() {
                 &[Pacing::BackToBack]
             };
             for &pacing in pacings {
-                match run_once(scenario.as_ref(), &args, pacing) {
-                    Ok(r) => done.push(r),
+                let mut run = match run_once(scenario.as_ref(), &args, pacing) {
+                    Ok(r) => r,
                     Err(e) => {
                         eprintln!("control_timing: {} failed: {e:#}", scenario.name());
                         std::process::exit(1);
                     }
-                }
+                };
                 // A real-time thread busy for most of a second is throttled by the kernel
-                // (sched_rt_runtime_us): a pause keeps that stall out of the figures.
+                // (sched_rt_runtime_us): a pause keeps that stall out of the figures. It
+                // also lets the watcher read past the last step.
                 std::thread::sleep(Duration::from_millis(100));
+                describe_long_steps(&mut run, &stalls, &interrupts, stressor.is_some());
+                done.push(run);
             }
         }
     }
@@ -674,34 +754,23 @@ fn main() {
         .lock()
         .map(|mut v| std::mem::take(&mut *v))
         .unwrap_or_default();
-    let interrupts = interrupts
-        .lock()
-        .map(|mut l| std::mem::take(&mut *l))
-        .unwrap_or_default();
     let (mut long, mut stood_still) = (0, 0);
     for ((scenario, done), own) in scenarios.iter().zip(&runs).zip(&owns) {
         for (i, r) in done.iter().enumerate() {
-            for (k, w) in r.wall.iter().enumerate().filter(|(_, w)| **w > 2000.0) {
+            let which = if args.alternate {
+                format!("run {}, phase {}", i / 2 + 1, i % 2)
+            } else {
+                format!("run {}", i + 1)
+            };
+            for (k, on_cpu1, irqs) in &r.long_steps {
                 long += 1;
-                let on_cpu1 = match stall_during(&stalls, r.ends[k], *w) {
-                    Some(s) => {
-                        stood_still += 1;
-                        format!(
-                            "CPU 1 stood still {:.1} ms over it (its thread's CPU clock ran {:.1} ms of that)",
-                            (s.end - s.start).as_secs_f64() * 1e3,
-                            s.cpu.as_secs_f64() * 1e3
-                        )
-                    }
-                    None if stressor_ran => "CPU 1 ran on".to_string(),
-                    None => "CPU 1 not watched".to_string(),
-                };
+                stood_still += usize::from(on_cpu1.starts_with("CPU 1 stood still"));
                 println!(
-                    "over 2 ms: {} step {k} in run {}: {w:.0} µs (cpu {:.0} µs), its fastest run {:.0} µs; {on_cpu1}; CPU 0's interrupts over it: {}",
+                    "over 2 ms: {} step {k} in {which}: {:.0} µs (cpu {:.0} µs), its fastest run {:.0} µs; {on_cpu1}; CPU 0's interrupts over it: {irqs}",
                     scenario.name(),
-                    i + 1,
-                    r.cpu[k],
-                    own[k],
-                    interrupts_during(&interrupts, r.ends[k], *w)
+                    r.wall[*k],
+                    r.cpu[*k],
+                    own[*k],
                 );
             }
         }
@@ -712,10 +781,17 @@ fn main() {
             .map(|s| s.end - s.start)
             .max()
             .unwrap_or_default();
+        let with_long = if long == 0 {
+            "no control step took over 2 ms".to_string()
+        } else {
+            format!(
+                "over {stood_still} of the {long} steps over 2 ms it stood still with its CPU \
+                 clock running on"
+            )
+        };
         println!(
-            "CPU 1's stress thread stood still {} times for {} ms or more during the bench \
-             (longest {:.1} ms); {stood_still} of the {long} steps over 2 ms fell in such a \
-             stretch",
+            "CPU 1's stress thread made no progress {} times for {} ms or more during the \
+             bench (longest {:.1} ms); {with_long}",
             stalls.len(),
             STALL_MIN.as_millis(),
             longest.as_secs_f64() * 1e3

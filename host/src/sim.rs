@@ -52,11 +52,11 @@ pub enum Pacing {
     /// rehearsing from [`rehearsal_lead`](crate::live::rehearsal_lead) before the step).
     Live,
     /// Every other step waits as under `Live` (a period after the step before), the others
-    /// run back to back: steps `phase`, `phase + 2`, … wait (phase 0 or 1). Two runs of
-    /// opposite phases time every step both ways, minutes apart at most, for a paired
-    /// comparison on a machine whose speed drifts.
+    /// run back to back: the steps k ≥ 1 with k + `phase` even wait (phase 0 or 1; step 0
+    /// never does). Two runs of opposite phases time every step after the first both ways,
+    /// minutes apart at most, for a paired comparison on a machine whose speed drifts.
     Alternate {
-        /// The first step that waits (0 or 1).
+        /// 0: the even steps wait; 1: the odd ones.
         phase: usize,
     },
 }

@@ -125,6 +125,9 @@ pub fn rehearsal_lead(ts: f64) -> Option<Duration> {
 const REHEARSAL_SPREAD: f64 = 1.5;
 /// Time [`wait_for_sample`] keeps free besides, for a clock reading and a yield.
 const REHEARSAL_MARGIN: Duration = Duration::from_micros(50);
+/// The most a sample starts before it is due, after its last rehearsal: the interval
+/// between two `speedj` commands then stays within Ts ± 0.5 ms of it.
+const EARLY_START_MAX: Duration = Duration::from_micros(500);
 
 /// Waits for the sample due at `next`, and returns when it should start.
 ///
@@ -132,17 +135,16 @@ const REHEARSAL_MARGIN: Duration = Duration::from_micros(50);
 /// it sleeps until `lead` before `next` and calls `rehearse`; when that ran (it returns
 /// true), it rehearses again and again, yielding the CPU in between, while one more
 /// rehearsal fits before `next` (1.5 times the last one's length, plus 50 µs). Each
-/// rehearsal is the same work, so the last one's length tells the next one's. The sample
-/// then starts straight after the last rehearsal, early by at most that allowance (a
-/// fraction of a millisecond, against the robot state's 2 ms to 8 ms).
+/// rehearsal is the same work, so the last one's length tells the next one's. After the
+/// last it yields once more and the sample starts, early by what was left (at most
+/// 0.5 ms: when more is left, after a long rehearsal, it waits awake until 0.5 ms before
+/// `next`).
 ///
 /// Why it does not wait out the rest: whatever the control thread does between a
 /// rehearsal and the sample costs the sample its warm caches and predictors. On a virtual
 /// machine, with every step timed both paced and back to back (`control_timing --
 /// --alternate`), a paced step took 1.8 times its time back to back after a plain sleep,
-/// and 1.03 times with these rehearsals. Measured the same way, a loop that rehearsed
-/// once, 5 ms before the sample, and waited out the rest awake took 1.7 times, and one
-/// that rehearsed until a few hundred µs before it and waited out those 1.15 times.
+/// and 1.03 times with these rehearsals.
 ///
 /// Each yield lets the UR client's reader threads, which share the control thread's CPU
 /// and real-time priority, deliver the robot's state; a rehearsal holds them off for its
@@ -157,12 +159,13 @@ pub fn wait_for_sample(
     if let Some(at) = rehearse_at.filter(|at| *at > Instant::now()) {
         std::thread::sleep(at.saturating_duration_since(Instant::now()));
         let mut started = Instant::now();
-        if rehearse() {
+        // A sleep that overshot the sample leaves no time for a rehearsal.
+        if started < next && rehearse() {
             let mut last = started.elapsed();
             loop {
                 started = Instant::now();
                 if started + last.mul_f64(REHEARSAL_SPREAD) + REHEARSAL_MARGIN >= next {
-                    return started > next;
+                    break;
                 }
                 std::thread::yield_now();
                 if !rehearse() {
@@ -170,6 +173,15 @@ pub fn wait_for_sample(
                 }
                 last = started.elapsed();
             }
+            let late = Instant::now() > next;
+            // The reader threads deliver what came during the last rehearsal.
+            std::thread::yield_now();
+            if let Some(earliest) = next.checked_sub(EARLY_START_MAX) {
+                while Instant::now() < earliest {
+                    std::thread::yield_now();
+                }
+            }
+            return late;
         }
     }
     std::thread::sleep(next.saturating_duration_since(Instant::now()));

@@ -105,8 +105,8 @@ struct InterruptLog {
     /// The counters' names (`LOC`, `CAL`, `softirq TIMER`, ...), in file order.
     names: Vec<String>,
     /// Each reading's time and the counters that rose since the one before (none, at
-    /// times): (index into `names`, increase). Cleared after every closed-loop run, once its long steps are
-    /// described.
+    /// times): (index into `names`, increase). Cleared after every closed-loop run, once
+    /// its long steps are described.
     readings: Vec<(Instant, Vec<(usize, u64)>)>,
     /// When the watcher stopped reading (a counter line came or went): steps after it are
     /// not watched.
@@ -171,12 +171,16 @@ fn watch_interrupts(stop: Arc<AtomicBool>, cpu: usize, log: Arc<Mutex<InterruptL
     }
 }
 
+/// When a control step of `wall_us` that ended by `end` started.
+fn step_start(end: Instant, wall_us: f64) -> Instant {
+    end.checked_sub(Duration::from_secs_f64(wall_us * 1e-6))
+        .unwrap_or(end)
+}
+
 /// The interrupts CPU 0 took during a control step of `wall_us` that ended by `end`, give
 /// or take the log's millisecond: `name ×count`, most first (`none`, or `not watched`).
 fn interrupts_during(log: &InterruptLog, end: Instant, wall_us: f64) -> String {
-    let start = end
-        .checked_sub(Duration::from_secs_f64(wall_us * 1e-6))
-        .unwrap_or(end);
+    let start = step_start(end, wall_us);
     if log.names.is_empty() || log.stopped.is_some_and(|t| t < end) {
         return "not watched".into();
     }
@@ -214,6 +218,18 @@ fn interrupts_during(log: &InterruptLog, end: Instant, wall_us: f64) -> String {
         .join(", ")
 }
 
+/// A control step over 2 ms and what CPU 1 saw meanwhile.
+struct LongStep {
+    /// Its index in the run.
+    step: usize,
+    /// Whether CPU 1 stood still over it with its CPU clock running on.
+    cpu1_stopped: bool,
+    /// What CPU 1's stress thread did meanwhile, in words.
+    on_cpu1: String,
+    /// CPU 0's interrupts over it, in words.
+    interrupts: String,
+}
+
 /// Notes in `run` what CPU 1 saw during each of its steps over 2 ms, then empties the
 /// interrupt log, so that it holds one run at most.
 fn describe_long_steps(
@@ -226,47 +242,53 @@ fn describe_long_steps(
         return;
     };
     for (k, w) in run.wall.iter().enumerate().filter(|(_, w)| **w > 2000.0) {
-        run.long_steps.push((
-            k,
-            cpu1_during(&stalls, run.ends[k], *w, stress_ran),
-            interrupts_during(&log, run.ends[k], *w),
-        ));
+        let (cpu1_stopped, on_cpu1) = cpu1_during(&stalls, run.ends[k], *w, stress_ran);
+        run.long_steps.push(LongStep {
+            step: k,
+            cpu1_stopped,
+            on_cpu1,
+            interrupts: interrupts_during(&log, run.ends[k], *w),
+        });
     }
     log.readings.clear();
 }
 
-/// What CPU 1 saw during a control step of `wall_us` that ended by `end`.
-fn cpu1_during(stalls: &[Stall], end: Instant, wall_us: f64, watched: bool) -> String {
-    match stall_during(stalls, end, wall_us) {
-        Some(s) => {
-            let (wall, cpu) = ((s.end - s.start).as_secs_f64(), s.cpu.as_secs_f64());
-            if cpu >= 0.8 * wall {
-                format!(
-                    "CPU 1 stood still {:.1} ms over it, its thread's CPU clock running on \
-                     ({:.1} ms): stopped below the guest kernel",
-                    wall * 1e3,
-                    cpu * 1e3
-                )
-            } else {
-                format!(
-                    "CPU 1's stress thread made no progress for {:.1} ms over it, running \
-                     {:.1} ms of them (the guest ran something else there)",
-                    wall * 1e3,
-                    cpu * 1e3
-                )
-            }
-        }
-        None if watched => "CPU 1 ran on".into(),
-        None => "CPU 1 not watched".into(),
-    }
+/// What CPU 1 saw during a control step of `wall_us` that ended by `end`: whether it
+/// stood still with its CPU clock running on, and in words.
+fn cpu1_during(stalls: &[Stall], end: Instant, wall_us: f64, watched: bool) -> (bool, String) {
+    let Some(s) = stall_during(stalls, end, wall_us) else {
+        let words = if watched {
+            "CPU 1 ran on"
+        } else {
+            "CPU 1 not watched"
+        };
+        return (false, words.into());
+    };
+    let (wall, cpu) = ((s.end - s.start).as_secs_f64(), s.cpu.as_secs_f64());
+    let stopped = cpu >= 0.8 * wall;
+    let words = if stopped {
+        format!(
+            "CPU 1 stood still {:.1} ms over it, its thread's CPU clock running on \
+             ({:.1} ms): stopped below the guest kernel",
+            wall * 1e3,
+            cpu * 1e3
+        )
+    } else {
+        format!(
+            "CPU 1's stress thread made no progress for {:.1} ms over it, running {:.1} ms \
+             of them (the guest ran something else there)",
+            wall * 1e3,
+            cpu * 1e3
+        )
+    };
+    (stopped, words)
 }
 
 /// The longest of `stalls` that overlaps a control step of `wall_us` that ended by `end`
 /// (its record reached the bench within a millisecond of the step's end).
 fn stall_during(stalls: &[Stall], end: Instant, wall_us: f64) -> Option<&Stall> {
-    let start = end
-        .checked_sub(Duration::from_secs_f64(wall_us * 1e-6) + Duration::from_millis(1))
-        .unwrap_or(end);
+    let start = step_start(end, wall_us);
+    let start = start.checked_sub(Duration::from_millis(1)).unwrap_or(start);
     stalls
         .iter()
         .filter(|s| s.start < end && s.end > start)
@@ -280,6 +302,15 @@ fn steal_share(before: Option<(u64, u64)>, after: Option<(u64, u64)>) -> Option<
             Some(100.0 * s1.saturating_sub(s0) as f64 / (t1 - t0) as f64)
         }
         _ => None,
+    }
+}
+
+/// Stops the helper threads on CPU 1 (the stress load, the interrupt watcher) and waits
+/// for them.
+fn stop_helpers(stop: &AtomicBool, helpers: [Option<std::thread::JoinHandle<()>>; 2]) {
+    stop.store(true, Ordering::Relaxed);
+    for h in helpers.into_iter().flatten() {
+        let _ = h.join();
     }
 }
 
@@ -399,9 +430,8 @@ struct Run {
     lowest_z: f64,
     /// Share of the machine's CPU time its hypervisor took during the run (%), if known.
     steal: Option<f64>,
-    /// For each step over 2 ms (its index): what CPU 1 saw meanwhile, and CPU 0's
-    /// interrupts over it.
-    long_steps: Vec<(usize, String, String)>,
+    /// The steps over 2 ms, with what was seen meanwhile.
+    long_steps: Vec<LongStep>,
 }
 
 /// Runs `scenario` once in closed loop, timing every control step, paced as `pacing` says
@@ -454,13 +484,24 @@ fn print_pairs(scenarios: &[Box<dyn Scenario>], runs: &[Vec<Run>]) {
         "\n{:<40} {:>6} {:>11} {:>13} {:>6}",
         "scenario", "pairs", "paced µs", "back to back", "ratio"
     );
+    let row = |name: &str, paced: f64, b2b: f64, n: usize| {
+        if n > 0 {
+            println!(
+                "{:<40} {:>6} {:>11.0} {:>13.0} {:>6.2}",
+                name,
+                n,
+                paced / n as f64,
+                b2b / n as f64,
+                paced / b2b
+            );
+        }
+    };
     let (mut all_paced, mut all_b2b, mut all_n) = (0.0, 0.0, 0);
     for (scenario, done) in scenarios.iter().zip(runs) {
         let (mut paced, mut b2b, mut n) = (0.0, 0.0, 0);
         for pair in done.chunks_exact(2) {
             for k in 1..pair[0].wall.len() {
-                // Phase 0 waits at even steps, phase 1 at odd ones.
-                let (waited, straight) = if k % 2 == 0 {
+                let (waited, straight) = if (Pacing::Alternate { phase: 0 }).waits(k) {
                     (pair[0].wall[k], pair[1].wall[k])
                 } else {
                     (pair[1].wall[k], pair[0].wall[k])
@@ -470,30 +511,12 @@ fn print_pairs(scenarios: &[Box<dyn Scenario>], runs: &[Vec<Run>]) {
                 n += 1;
             }
         }
-        if n > 0 {
-            println!(
-                "{:<40} {:>6} {:>11.0} {:>13.0} {:>6.2}",
-                scenario.name(),
-                n,
-                paced / n as f64,
-                b2b / n as f64,
-                paced / b2b
-            );
-        }
+        row(&scenario.name(), paced, b2b, n);
         all_paced += paced;
         all_b2b += b2b;
         all_n += n;
     }
-    if all_n > 0 {
-        println!(
-            "{:<40} {:>6} {:>11.0} {:>13.0} {:>6.2}",
-            "all",
-            all_n,
-            all_paced / all_n as f64,
-            all_b2b / all_n as f64,
-            all_paced / all_b2b
-        );
-    }
+    row("all", all_paced, all_b2b, all_n);
     println!(
         "pairs: steps timed both ways; paced: the mean of those steps where they waited as \
          live; back to back: the same steps where they followed the step before at once"
@@ -652,10 +675,7 @@ fn main() {
             stressor.is_some()
         );
         empty_loop(total);
-        stop.store(true, Ordering::Relaxed);
-        for h in [stressor, watcher].into_iter().flatten() {
-            let _ = h.join();
-        }
+        stop_helpers(&stop, [stressor, watcher]);
         return;
     }
     println!(
@@ -717,11 +737,8 @@ fn main() {
             }
         }
     }
-    stop.store(true, Ordering::Relaxed);
     let stressor_ran = stressor.is_some();
-    for h in [stressor, watcher].into_iter().flatten() {
-        let _ = h.join();
-    }
+    stop_helpers(&stop, [stressor, watcher]);
     for (scenario, done) in scenarios.iter().zip(&runs) {
         if done.iter().any(|r| r.plan != done[0].plan) {
             eprintln!(
@@ -762,9 +779,15 @@ fn main() {
             } else {
                 format!("run {}", i + 1)
             };
-            for (k, on_cpu1, irqs) in &r.long_steps {
+            for LongStep {
+                step: k,
+                cpu1_stopped,
+                on_cpu1,
+                interrupts: irqs,
+            } in &r.long_steps
+            {
                 long += 1;
-                stood_still += usize::from(on_cpu1.starts_with("CPU 1 stood still"));
+                stood_still += usize::from(*cpu1_stopped);
                 println!(
                     "over 2 ms: {} step {k} in {which}: {:.0} µs (cpu {:.0} µs), its fastest run {:.0} µs; {on_cpu1}; CPU 0's interrupts over it: {irqs}",
                     scenario.name(),

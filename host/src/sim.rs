@@ -63,7 +63,7 @@ pub enum Pacing {
 
 impl Pacing {
     /// True when step `step` waits for its sample as the live loop does.
-    fn waits(self, step: usize) -> bool {
+    pub fn waits(self, step: usize) -> bool {
         match self {
             Pacing::BackToBack => false,
             Pacing::Live => step > 0,

@@ -453,10 +453,10 @@ fn deadline_miss_sends_the_previous_plans_next_input_and_is_logged() {
     );
 }
 
-/// TEST STAND-IN that records its steps (`S`) and rehearsals (`R`), each with its start
-/// and end; a rehearsal takes `REHEARSAL` of busy time, as a real one computes.
+/// TEST STAND-IN that records the order of its steps (`S`) and rehearsals (`R`); a
+/// rehearsal takes `REHEARSAL` of busy time, as a real one computes.
 struct Recording {
-    events: Arc<Mutex<Vec<(char, Instant, Instant)>>>,
+    events: Arc<Mutex<Vec<char>>>,
 }
 
 /// How long a rehearsal of [`Recording`] keeps the CPU busy.
@@ -464,8 +464,7 @@ const REHEARSAL: Duration = Duration::from_micros(300);
 
 impl Controller for Recording {
     fn step(&mut self, _s: &RobotState, _f: &[HandPose]) -> Result<SpeedPlan, ControlError> {
-        let now = Instant::now();
-        self.events.lock().unwrap().push(('S', now, now));
+        self.events.lock().unwrap().push('S');
         Ok(SpeedPlan {
             now: Joints::zeros(),
             next: Joints::zeros(),
@@ -476,10 +475,7 @@ impl Controller for Recording {
         while start.elapsed() < REHEARSAL {
             std::hint::spin_loop();
         }
-        self.events
-            .lock()
-            .unwrap()
-            .push(('R', start, Instant::now()));
+        self.events.lock().unwrap().push('R');
         true
     }
 }
@@ -518,17 +514,17 @@ fn the_loop_rehearses_until_just_before_every_sample() {
     let events = events.lock().unwrap().clone();
     let first = events
         .iter()
-        .position(|e| e.0 == 'S')
+        .position(|e| *e == 'S')
         .expect("the controller stepped");
     let samples: Vec<usize> = (first..events.len())
-        .filter(|&i| events[i].0 == 'S')
+        .filter(|&i| events[i] == 'S')
         .collect();
     assert!(samples.len() >= 10, "{} samples", samples.len());
     let windows = samples.len() - 1;
     let mut repeated = 0;
     for pair in samples.windows(2) {
         let between = &events[pair[0] + 1..pair[1]];
-        repeated += usize::from(between.len() >= 2 && between.iter().all(|e| e.0 == 'R'));
+        repeated += usize::from(between.len() >= 2 && between.iter().all(|e| *e == 'R'));
     }
     let shape: Vec<String> = samples
         .windows(2)

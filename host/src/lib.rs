@@ -3,12 +3,9 @@
 //! optimization math; it moves typed values between the outside world and the core.
 #![warn(missing_docs)]
 
-pub mod broad;
 pub mod cli;
-pub mod emulator;
 pub mod live;
 pub mod log_csv;
-pub mod plant;
 pub mod plot;
 pub mod qp_format;
 pub mod qp_gen;
@@ -16,5 +13,3 @@ pub mod qp_run;
 pub mod scenario;
 pub mod sim;
 pub mod sim_emulated;
-pub mod tracker;
-pub mod ur;

@@ -3,10 +3,8 @@
 //! reference, with every figure a user checks the controller by.
 
 use crate::live::rt::thread_cpu_time;
-use crate::plant::{Plant, PlantConfig, SimulatedUr5};
 use crate::scenario::{start_joints, Scenario};
 use crate::sim_emulated::EmulatedArm;
-use crate::ur::ControllerVersion;
 use serde::Serialize;
 use std::sync::atomic::{AtomicBool, Ordering};
 use std::sync::Arc;
@@ -15,6 +13,8 @@ use teleop_core::forecast::{HandPredictor, LinearExtrapolation, Pose};
 use teleop_core::kinematics::quaternion::angle_between;
 use teleop_core::kinematics::ur_manipulability;
 use teleop_core::mpc::{Mpc, MpcConfig, MpcQpSolver, MpcStatus, RobotState, MAX_HORIZON};
+use teleop_ur::ControllerVersion;
+use teleop_ur_emulator::plant::{Plant, PlantConfig, SimulatedUr5};
 
 /// What to simulate.
 #[derive(Clone, Debug)]

@@ -1,15 +1,15 @@
 //! The arm of `teleop sim --arm emulator` (the default): the simulated UR5 inside a UR emulator on
 //! loopback, reached only through the UR client, so the simulation exercises the live code
 //! path (URScript `speedj` out, RTDE or real-time state in). It implements [`Plant`] in
-//! wall time, as the in-process [`crate::plant::SimulatedUr5`] does in simulated time.
+//! wall time, as the in-process [`teleop_ur_emulator::plant::SimulatedUr5`] does in simulated time.
 
-use crate::emulator::{Emulator, EmulatorConfig};
-use crate::plant::{Plant, PlantConfig};
-use crate::ur::client::{ClientConfig, UrClient};
-use crate::ur::{ControllerVersion, RobotState};
 use anyhow::{bail, Context};
 use std::time::{Duration, Instant};
 use teleop_core::types::Joints;
+use teleop_ur::client::{ClientConfig, UrClient};
+use teleop_ur::{ControllerVersion, RobotState};
+use teleop_ur_emulator::plant::{Plant, PlantConfig};
+use teleop_ur_emulator::{Emulator, EmulatorConfig};
 
 /// The simulated UR5 behind an emulator on loopback (ephemeral ports), seen through a
 /// [`UrClient`]. Time is wall time: `advance(dt)` sleeps until `dt` after the previous
@@ -142,7 +142,7 @@ impl Plant for EmulatedArm {
 #[cfg(test)]
 mod tests {
     use super::*;
-    use crate::plant::SimulatedUr5;
+    use teleop_ur_emulator::plant::SimulatedUr5;
 
     /// A constant speed command moves the emulated arm as the in-process servo moves, and
     /// what the client reads is what the emulator holds.

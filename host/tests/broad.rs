@@ -34,12 +34,12 @@ fn vqf_mean_total_rmse_on_trials_01_to_12_is_at_most_3_degrees() {
         );
         return;
     };
-    let trials = teleop_host::broad::trial_files(&dir).unwrap();
+    let trials = teleop_tracker_host::broad::trial_files(&dir).unwrap();
     let tuning = trials
         .iter()
         .filter(|f| {
             let stem = f.file_stem().unwrap().to_string_lossy();
-            teleop_host::broad::trial_number(&stem).is_some_and(|n| (1..=12).contains(&n))
+            teleop_tracker_host::broad::trial_number(&stem).is_some_and(|n| (1..=12).contains(&n))
         })
         .count();
     assert_eq!(tuning, 12, "expected trials 01–12 in {}", dir.display());

@@ -5,8 +5,8 @@ mod common;
 
 use std::io::Write;
 use std::path::Path;
-use teleop_host::broad;
 use teleop_host::cli::tracker::{make_filter, FilterKind};
+use teleop_tracker_host::broad;
 
 /// One MATLAB v5 data element: tag, payload, padding to 8 bytes.
 fn element(out: &mut Vec<u8>, data_type: u32, payload: &[u8]) {

@@ -10,11 +10,11 @@ use std::process::{Child, Command, Stdio};
 use std::sync::atomic::{AtomicBool, Ordering};
 use std::sync::Arc;
 use std::time::{Duration, Instant};
-use teleop_host::emulator::{Emulator, EmulatorConfig};
 use teleop_host::live::config::MappingSection;
 use teleop_host::scenario::{start_joints, start_pose};
-use teleop_host::ur::ControllerVersion;
 use teleop_tracker::wire::{self, Frame, HandPose, Status};
+use teleop_ur::ControllerVersion;
+use teleop_ur_emulator::{Emulator, EmulatorConfig};
 
 /// Writes tracker frames at 100 Hz into the pty's master until `stop`: the hand, in the
 /// shoulder frame of the default mapping, at the start pose, swaying ±8 cm sideways with

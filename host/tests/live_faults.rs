@@ -9,7 +9,6 @@ use std::sync::{Arc, Mutex};
 use std::time::{Duration, Instant};
 use teleop_core::mpc::MpcConfig;
 use teleop_core::types::{Joints, Vec3};
-use teleop_host::emulator::{Emulator, EmulatorConfig};
 use teleop_host::live::config::LiveConfig;
 use teleop_host::live::forecast::LinearForecaster;
 use teleop_host::live::mpc_config::mpc_config;
@@ -21,8 +20,9 @@ use teleop_host::live::{
     PoseSource, SpeedPlan,
 };
 use teleop_host::scenario::{start_joints, start_pose};
-use teleop_host::ur::client::{ClientConfig, ReconnectingClient};
-use teleop_host::ur::{ControllerVersion, RobotState};
+use teleop_ur::client::{ClientConfig, ReconnectingClient};
+use teleop_ur::{ControllerVersion, RobotState};
+use teleop_ur_emulator::{Emulator, EmulatorConfig};
 
 /// TEST STAND-IN controller: joint targets q_ref + (px, py, pz, 0, 0, 0) of the hand
 /// "pose", tracked by a P law with gain 2/s, clamped to 1 rad/s.

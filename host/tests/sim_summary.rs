@@ -6,9 +6,9 @@
 use std::sync::atomic::{AtomicBool, Ordering};
 use std::sync::Arc;
 use teleop_core::types::Joints;
-use teleop_host::plant::{PlantConfig, SimulatedUr5};
 use teleop_host::scenario::{start_joints, PaperScenario, Scenario};
 use teleop_host::sim::{run, SimOptions};
+use teleop_ur_emulator::plant::{PlantConfig, SimulatedUr5};
 
 #[test]
 fn an_interrupted_runs_all_steps_rmse_is_over_the_steps_it_ran() {

@@ -10,7 +10,6 @@ use std::sync::{Arc, Mutex};
 use std::time::{Duration, Instant};
 use teleop_core::kinematics::{ur_manipulability, Arm};
 use teleop_core::mpc::MpcConfig;
-use teleop_host::emulator::{Emulator, EmulatorConfig};
 use teleop_host::live::config::LiveConfig;
 use teleop_host::live::forecast::LinearForecaster;
 use teleop_host::live::mpc_config::mpc_config;
@@ -21,8 +20,9 @@ use teleop_host::live::{
 };
 use teleop_host::scenario::{start_joints, PaperScenario, Scenario};
 use teleop_host::sim::{self, SimOptions};
-use teleop_host::ur::client::{ClientConfig, ReconnectingClient};
-use teleop_host::ur::{ControllerVersion, RobotState};
+use teleop_ur::client::{ClientConfig, ReconnectingClient};
+use teleop_ur::{ControllerVersion, RobotState};
+use teleop_ur_emulator::{Emulator, EmulatorConfig};
 
 /// Wall time of the round trip (s).
 const DURATION_S: f64 = 20.0;

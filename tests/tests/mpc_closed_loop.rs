@@ -5,7 +5,6 @@
 use teleop_core::forecast::{HandPredictor, LinearExtrapolation, Pose};
 use teleop_core::mpc::{Mpc, MpcConfig, RobotState, MAX_HORIZON};
 use teleop_host::cli::sim::{default_shoulder, record_of};
-use teleop_host::plant::{PlantConfig, SimulatedUr5};
 use teleop_host::qp_format::QpRecord;
 use teleop_host::scenario::{
     start_joints, start_pose, PaperScenario, SampledScenario, Scenario, RECORDED_CLIPS,
@@ -13,6 +12,7 @@ use teleop_host::scenario::{
 use teleop_host::sim::{run, SimOptions, Summary};
 use teleop_tests::qp_ref::clarabel_solve;
 use teleop_tests::repo_root;
+use teleop_ur_emulator::plant::{PlantConfig, SimulatedUr5};
 
 fn simulate(scenario: &dyn Scenario, duration: f64) -> Summary {
     let options = SimOptions {

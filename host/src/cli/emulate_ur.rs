@@ -1,11 +1,11 @@
-//! `teleop emulate-ur`: a UR controller emulator on loopback (see `crate::emulator`).
+//! `teleop emulate-ur`: a UR controller emulator on loopback (see `teleop_ur_emulator`).
 
-use crate::emulator::{Emulator, EmulatorConfig, Faults};
-use crate::plant::PlantConfig;
 use anyhow::{bail, Context};
 use clap::Args;
 use std::net::IpAddr;
 use std::time::{Duration, Instant};
+use teleop_ur_emulator::plant::PlantConfig;
+use teleop_ur_emulator::{Emulator, EmulatorConfig, Faults, MAX_LATENCY_MS};
 
 /// Serve the UR primary/secondary, real-time, RTDE and dashboard ports with a simulated
 /// UR5 that executes streamed `speedj`/`stopj` script lines.
@@ -57,12 +57,9 @@ pub struct EmulateUrArgs {
     pub log_every: Option<f64>,
 }
 
-/// Longest `--latency-ms` (and dashboard `emulate latency-ms`): a minute.
-pub const MAX_LATENCY_MS: f64 = 60_000.0;
-
 /// Runs the emulator until the duration elapses or the process is interrupted.
 pub fn run(args: EmulateUrArgs) -> anyhow::Result<()> {
-    let version = crate::emulator::emulated_version(&args.version)?;
+    let version = teleop_ur_emulator::emulated_version(&args.version)?;
     let q: Vec<f64> = args
         .q0
         .split(',')
@@ -72,12 +69,12 @@ pub fn run(args: EmulateUrArgs) -> anyhow::Result<()> {
     if q.len() != 6 || !q.iter().all(|v| v.is_finite()) {
         bail!("--q0 must be six finite numbers, got {}", q.len());
     }
-    if !(args.latency_ms.is_finite() && (0.0..=MAX_LATENCY_MS).contains(&args.latency_ms)) {
+    let Some(latency) = Faults::latency_from_ms(args.latency_ms) else {
         bail!("--latency-ms must be a number of milliseconds from 0 to {MAX_LATENCY_MS}");
-    }
-    if !(0.0..=1.0).contains(&args.loss) {
+    };
+    let Some(loss) = Faults::loss_fraction(args.loss) else {
         bail!("--loss must be between 0 and 1");
-    }
+    };
     let positive = |v: f64| v.is_finite() && v > 0.0;
     if !(positive(args.lag) && positive(args.max_accel)) {
         bail!("--lag and --max-accel must be positive numbers");
@@ -107,8 +104,8 @@ pub fn run(args: EmulateUrArgs) -> anyhow::Result<()> {
         faults: Faults {
             protective_stop_at: args.protective_stop_at,
             drop_connections_at: args.drop_connections_at,
-            latency: Duration::from_secs_f64(args.latency_ms / 1000.0),
-            loss: args.loss,
+            latency,
+            loss,
         },
     };
     let emulator = Emulator::start(config).context("starting the emulator")?;
@@ -132,7 +129,7 @@ pub fn run(args: EmulateUrArgs) -> anyhow::Result<()> {
                         w.time,
                         f(&w.plant.q()),
                         f(&w.plant.qd()),
-                        w.robot_state(version.generation().unwrap_or(crate::ur::Generation::Cb3))
+                        w.robot_state(version.generation().unwrap_or(teleop_ur::Generation::Cb3))
                             .safety_mode
                             .code()
                     )

@@ -12,14 +12,14 @@ use crate::live::tracker_source::{Calibration, TrackerPoseSource};
 use crate::live::{
     rt, Controller, Forecaster, LiveLoop, LoopOptions, Operator, PoseSource, RunStats,
 };
-use crate::tracker::TrackerLink;
-use crate::ur::client::{ClientConfig, ReconnectingClient};
 use anyhow::{bail, Context};
 use clap::Args;
 use std::path::PathBuf;
 use std::sync::atomic::Ordering;
 use std::sync::Arc;
 use std::time::Duration;
+use teleop_tracker_host::TrackerLink;
+use teleop_ur::client::{ClientConfig, ReconnectingClient};
 
 /// Run the controller on a real (or emulated) UR arm, following the tracked hand.
 #[derive(Args, Debug, Clone)]
@@ -82,7 +82,7 @@ pub fn run(args: &RunArgs) -> anyhow::Result<()> {
 
 /// The robot's secondary, real-time and RTDE ports moved by `offset`.
 fn robot_ports(offset: u16) -> anyhow::Result<[u16; 3]> {
-    use crate::ur::ports::{REALTIME, RTDE, SECONDARY};
+    use teleop_ur::ports::{REALTIME, RTDE, SECONDARY};
     let port = |base: u16| {
         base.checked_add(offset)
             .with_context(|| format!("--port-offset {offset} puts port {base} beyond 65535"))

@@ -78,9 +78,9 @@ fn sim_arm(args: &SimArgs) -> Result<SimArm> {
         (ArmChoice::InProcess, Some(_)) => {
             bail!("--ur-version is the emulator's: it needs --arm emulator")
         }
-        (ArmChoice::Emulator, version) => Ok(SimArm::Emulator(crate::emulator::emulated_version(
-            version.as_deref().unwrap_or("5.9"),
-        )?)),
+        (ArmChoice::Emulator, version) => Ok(SimArm::Emulator(
+            teleop_ur_emulator::emulated_version(version.as_deref().unwrap_or("5.9"))?,
+        )),
     }
 }
 

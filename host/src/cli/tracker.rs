@@ -1,18 +1,18 @@
 //! `teleop tracker`: tools around the arm tracker.
 //!
 //! - `teleop tracker eval-broad DIR`: accuracy of the tracker's orientation filter on the
-//!   BROAD recordings in `DIR` (see [`crate::broad`]).
+//!   BROAD recordings in `DIR` (see [`teleop_tracker_host::broad`]).
 //! - `teleop tracker --port PATH [--baud B]`: the live serial link (its flags and code live
 //!   in `cli::tracker_link`; they are flattened into [`TrackerArgs`] beside the
 //!   subcommand, which is why the subcommand is optional).
 
-use crate::broad;
 use anyhow::{bail, Context, Result};
 use clap::{Args, Subcommand, ValueEnum};
 use std::path::PathBuf;
 use teleop_tracker::orientation::{
     Madgwick, MadgwickParams, OrientationFilter, VqfFilter, VqfParams,
 };
+use teleop_tracker_host::broad;
 
 /// `teleop tracker`: the arm tracker's link and evaluation tools.
 #[derive(Args, Debug)]

@@ -10,7 +10,7 @@ use serde_json::json;
 use teleop_tracker::synthetic;
 use teleop_tracker::wire::Frame;
 
-use crate::tracker::{LinkStats, TrackerLink};
+use teleop_tracker_host::{LinkStats, TrackerLink};
 
 /// Arguments of `teleop tracker` for the live serial link.
 #[derive(Args, Debug, Clone)]

@@ -22,14 +22,14 @@ pub mod rt;
 pub mod session_log;
 pub mod tracker_source;
 
-use crate::ur::client::ReconnectingClient;
-use crate::ur::{RobotState, SafetyMode, UrError};
 use config::LiveConfig;
 use session_log::{Row, SessionLog};
 use std::sync::atomic::{AtomicBool, Ordering};
 use std::sync::Arc;
 use std::time::{Duration, Instant};
 use teleop_core::types::{Joints, Vec3};
+use teleop_ur::client::ReconnectingClient;
+use teleop_ur::{RobotState, SafetyMode, UrError};
 
 /// A hand pose in the robot base frame: position (m) and unit quaternion (w, x, y, z).
 #[derive(Debug, Clone, Copy, PartialEq)]

@@ -4,10 +4,10 @@
 //! reaches one sample later, with its second input.
 
 use super::{ControlError, Controller, Diagnostics, HandPose, SpeedPlan};
-use crate::ur::RobotState as UrState;
 use teleop_core::forecast::Pose;
 use teleop_core::kinematics::Quat;
 use teleop_core::mpc::{Mpc, MpcConfig, RobotState, StepReport, MAX_HORIZON};
+use teleop_ur::RobotState as UrState;
 
 /// The core MPC as a live-loop controller (boxed: the MPC's fixed storage is ~0.5 MB).
 pub struct MpcController {

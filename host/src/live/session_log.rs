@@ -8,12 +8,12 @@
 
 use super::{Diagnostics, HandPose};
 use crate::log_csv::{header, LogRow};
-use crate::ur::RobotState;
 use std::io::Write;
 use teleop_core::kinematics::quaternion::align_sign;
 use teleop_core::kinematics::{ur_manipulability, Arm, Quat};
 use teleop_core::mpc::MpcConfig;
 use teleop_core::types::Joints;
+use teleop_ur::RobotState;
 
 /// One sample of the log.
 pub struct Row<'a> {
@@ -213,7 +213,7 @@ impl Write for MemoryLog {
 #[cfg(test)]
 mod tests {
     use super::*;
-    use crate::ur::{RobotMode, SafetyMode};
+    use teleop_ur::{RobotMode, SafetyMode};
 
     /// A log that cannot be written (a full disk) is an error when it is created, before
     /// the run, not a buffered header that fails once the arm moves.

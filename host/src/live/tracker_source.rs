@@ -10,11 +10,11 @@
 
 use super::config::MappingSection;
 use super::{HandPose, PoseSource};
-use crate::tracker::TrackerLink;
 use std::time::Instant;
 use teleop_core::kinematics::quaternion::{align_sign, quat_mul, rotation_from_quat};
 use teleop_core::kinematics::Quat;
 use teleop_core::types::{Mat3, Vec3};
+use teleop_tracker_host::TrackerLink;
 
 /// Tracker-to-robot calibration (see the module docs), with the first frame's orientation
 /// once one has been seen.

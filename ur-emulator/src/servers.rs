@@ -1,17 +1,17 @@
 //! The emulator's TCP servers: one listener per port, a writer loop and a reader thread
 //! per connection.
 
-use super::{Shared, World};
-use crate::ur::primary::{self, JointData, RobotModeData};
-use crate::ur::realtime::{self, RealtimeSample};
-use crate::ur::rtde::{self, ClientPacket, RtdeType, RtdeValue, ServerPacket};
-use crate::ur::Generation;
+use super::{Faults, Shared, World};
 use std::collections::VecDeque;
 use std::io::{ErrorKind, Read, Write};
 use std::net::{TcpListener, TcpStream};
 use std::sync::atomic::Ordering;
 use std::sync::{Arc, Mutex};
 use std::time::{Duration, Instant};
+use teleop_ur::primary::{self, JointData, RobotModeData};
+use teleop_ur::realtime::{self, RealtimeSample};
+use teleop_ur::rtde::{self, ClientPacket, RtdeType, RtdeValue, ServerPacket};
+use teleop_ur::Generation;
 
 /// Which server a listener runs.
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
@@ -542,27 +542,32 @@ fn dashboard_reply(conn: &Conn, line: &str) -> String {
                 shared.epoch.fetch_add(1, Ordering::SeqCst);
                 "emulator: dropping connections".into()
             }
-            (Some("emulate"), Some("latency-ms"), Some(v)) => match v.parse::<f64>() {
-                Ok(ms) if (0.0..=crate::cli::emulate_ur::MAX_LATENCY_MS).contains(&ms) => {
-                    world.latency = Duration::from_secs_f64(ms / 1000.0);
-                    format!("emulator: latency {ms} ms")
+            (Some("emulate"), Some("latency-ms"), Some(v)) => {
+                let ms = v.parse::<f64>().ok();
+                match ms.and_then(|ms| Some((ms, Faults::latency_from_ms(ms)?))) {
+                    Some((ms, latency)) => {
+                        world.latency = latency;
+                        format!("emulator: latency {ms} ms")
+                    }
+                    None => format!("could not understand: '{line}'"),
                 }
-                _ => format!("could not understand: '{line}'"),
-            },
-            (Some("emulate"), Some("loss"), Some(v)) => match v.parse::<f64>() {
-                Ok(p) if (0.0..=1.0).contains(&p) => {
-                    world.loss = p;
-                    format!("emulator: loss {p}")
+            }
+            (Some("emulate"), Some("loss"), Some(v)) => {
+                match v.parse::<f64>().ok().and_then(Faults::loss_fraction) {
+                    Some(p) => {
+                        world.loss = p;
+                        format!("emulator: loss {p}")
+                    }
+                    None => format!("could not understand: '{line}'"),
                 }
-                _ => format!("could not understand: '{line}'"),
-            },
+            }
             _ => format!("could not understand: '{line}'"),
         },
     }
 }
 
 fn robot_mode_name(world: &World, generation: Generation) -> &'static str {
-    use crate::ur::RobotMode::*;
+    use teleop_ur::RobotMode::*;
     match world.robot_state(generation).robot_mode {
         Running => "RUNNING",
         SecurityStopped => "SECURITY_STOPPED",

@@ -5,6 +5,7 @@
 //!
 //! Every parser is a pure function on a byte slice that returns a typed error for every
 //! surprise and never panics (property-tested). All multi-byte values are big-endian.
+#![warn(missing_docs)]
 
 pub mod client;
 pub mod primary;

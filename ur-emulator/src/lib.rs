@@ -1,23 +1,25 @@
 //! A UR controller emulator on loopback: primary/secondary (30001/30002), real-time
 //! (30003), RTDE (30004) and dashboard (29999) servers around a [`SimulatedUr5`], with
 //! faults injected on request (protective stop, dropped connections, latency, lost
-//! packets). It speaks the wire formats of `crate::ur` for the version it emulates, so
+//! packets). It speaks the wire formats of `teleop_ur` for the version it emulates, so
 //! the controller's own client and third-party clients (ur_rtde, urx) read it.
 //!
 //! Threads: one physics thread advances the plant every 2 ms of wall time; one listener
 //! per port; one thread per connection. All share [`World`] behind a mutex.
+#![warn(missing_docs)]
 
+pub mod plant;
 mod servers;
 
 use crate::plant::{PlantConfig, SimulatedUr5};
-use crate::ur::script::{self, ScriptCommand};
-use crate::ur::{ControllerVersion, Generation, RobotMode, RobotState, SafetyMode};
 use std::net::{IpAddr, Ipv4Addr, SocketAddr, TcpListener};
 use std::sync::atomic::{AtomicBool, AtomicU64, Ordering};
 use std::sync::{Arc, Mutex, MutexGuard};
 use std::thread::JoinHandle;
 use std::time::{Duration, Instant};
 use teleop_core::types::Joints;
+use teleop_ur::script::{self, ScriptCommand};
+use teleop_ur::{ControllerVersion, Generation, RobotMode, RobotState, SafetyMode};
 
 /// Physics step of the emulator (s).
 pub const PHYSICS_STEP_S: f64 = 0.002;
@@ -34,6 +36,23 @@ pub struct Faults {
     pub latency: Duration,
     /// Fraction (0–1) of real-time and RTDE data packets silently dropped.
     pub loss: f64,
+}
+
+/// Longest injected latency (`--latency-ms`, dashboard `emulate latency-ms`): a minute.
+pub const MAX_LATENCY_MS: f64 = 60_000.0;
+
+impl Faults {
+    /// The injected latency for `ms` milliseconds, if it is a number from 0 to
+    /// [`MAX_LATENCY_MS`].
+    pub fn latency_from_ms(ms: f64) -> Option<Duration> {
+        (ms.is_finite() && (0.0..=MAX_LATENCY_MS).contains(&ms))
+            .then(|| Duration::from_secs_f64(ms / 1000.0))
+    }
+
+    /// `p` if it is a packet-loss fraction (0 to 1).
+    pub fn loss_fraction(p: f64) -> Option<f64> {
+        (0.0..=1.0).contains(&p).then_some(p)
+    }
 }
 
 /// The controller version `text` names, if the emulator can emulate it: CB2 from 1.8 (the
@@ -298,7 +317,7 @@ impl Emulator {
             l.set_nonblocking(true)?;
             Ok(l)
         };
-        use crate::ur::ports as p;
+        use teleop_ur::ports as p;
         let primary = bind(p::PRIMARY)?;
         let secondary = bind(p::SECONDARY)?;
         let realtime = bind(p::REALTIME)?;

@@ -7,10 +7,8 @@ use std::io::Write;
 use std::net::TcpListener;
 use std::time::{Duration, Instant};
 use teleop_core::types::Joints;
-use teleop_host::ur::client::{ClientConfig, UrClient};
-use teleop_host::ur::{
-    primary, realtime, rtde, ControllerVersion, RobotMode, RobotState, SafetyMode,
-};
+use teleop_ur::client::{ClientConfig, UrClient};
+use teleop_ur::{primary, realtime, rtde, ControllerVersion, RobotMode, RobotState, SafetyMode};
 
 fn sample() -> realtime::RealtimeSample {
     realtime::RealtimeSample {

@@ -5,9 +5,9 @@ use std::io::{BufRead, BufReader, Write};
 use std::net::TcpStream;
 use std::time::{Duration, Instant};
 use teleop_core::types::Joints;
-use teleop_host::emulator::{Emulator, EmulatorConfig, Faults};
-use teleop_host::ur::client::{ClientConfig, ReconnectingClient, Transport, UrClient};
-use teleop_host::ur::{ControllerVersion, SafetyMode};
+use teleop_ur::client::{ClientConfig, ReconnectingClient, Transport, UrClient};
+use teleop_ur::{ControllerVersion, SafetyMode};
+use teleop_ur_emulator::{Emulator, EmulatorConfig, Faults};
 
 fn emulator(version: (u32, u32)) -> Emulator {
     Emulator::start(EmulatorConfig {
@@ -29,7 +29,7 @@ fn client_config(e: &Emulator) -> ClientConfig {
     }
 }
 
-fn wait_state(c: &UrClient) -> teleop_host::ur::RobotState {
+fn wait_state(c: &UrClient) -> teleop_ur::RobotState {
     let t0 = Instant::now();
     loop {
         if let Ok(s) = c.state() {
@@ -57,7 +57,7 @@ fn dashboard(e: &Emulator, cmd: &str) -> String {
 }
 
 /// Streams `speedj(qd)` every 20 ms for `secs`, returning the last state.
-fn stream(c: &mut UrClient, qd: Joints, secs: f64) -> teleop_host::ur::RobotState {
+fn stream(c: &mut UrClient, qd: Joints, secs: f64) -> teleop_ur::RobotState {
     let t0 = Instant::now();
     while t0.elapsed().as_secs_f64() < secs {
         c.speedj(qd, 4.0, 0.1).unwrap();

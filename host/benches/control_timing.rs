@@ -34,11 +34,12 @@ use std::sync::atomic::{AtomicBool, Ordering};
 use std::sync::{Arc, Mutex};
 use std::time::{Duration, Instant};
 use teleop_host::cli::sim::default_shoulder;
-use teleop_host::live::rt::{
+use teleop_host::pacing::Pacing;
+use teleop_host::rt::{
     make_current_thread_realtime, pin_current_thread, steal_ticks, thread_cpu_time,
 };
 use teleop_host::scenario::{start_pose, PaperScenario, SampledScenario, Scenario, RECORDED_CLIPS};
-use teleop_host::sim::{run, Pacing, SimOptions, TimeStats};
+use teleop_host::sim::{run, SimOptions, TimeStats};
 
 /// A stretch of wall time in which the stress thread on CPU 1 made no progress: evidence,
 /// when it covers a long control step on CPU 0, that the whole virtual machine stood still.

@@ -6,10 +6,13 @@
 pub mod cli;
 pub mod live;
 pub mod log_csv;
+pub mod numbers;
+pub mod pacing;
 pub mod plot;
 pub mod qp_format;
 pub mod qp_gen;
 pub mod qp_run;
+pub mod rt;
 pub mod scenario;
 pub mod sim;
 pub mod sim_emulated;

@@ -1,14 +1,10 @@
-//! The `log.csv` format of `teleop sim`, row by row, so that a live run's session log
-//! (`crate::live::session_log`) has the same columns and can be plotted like a
-//! simulation. Columns: `t`, `ref_px..ref_qz`, `ee_px..ee_qz`, `theta1..6`,
+//! The `log.csv` format, row by row: what `teleop sim` writes, and the first columns of a
+//! live run's session log, so that a live run can be plotted like a simulation. Columns: `t`, `ref_px..ref_qz`, `ee_px..ee_qz`, `theta1..6`,
 //! `theta_dot1..6`, `u1..6`, `plant_accel_max`, `z_p1..`, `delta_p1..`, `ref_z`,
 //! `ref_delta`, `det_j`, `slack`, `solve_us`, `sqp_iterations`, `qp_iterations`,
 //! `status`; a value that does not exist for a row is an empty field.
 
-use crate::sim::StepRecord;
-use anyhow::{Context, Result};
-use std::io::{BufWriter, Write};
-use std::path::Path;
+use std::io::{self, Write};
 
 /// The header of a log with `type1` Type-1 and `type2` Type-2 test points.
 pub fn header(type1: usize, type2: usize) -> Vec<String> {
@@ -78,135 +74,76 @@ pub struct LogRow<'a> {
     pub status: Option<&'a str>,
 }
 
-impl<'a> LogRow<'a> {
-    /// The row of a simulation step.
-    pub fn of_record(r: &'a StepRecord) -> Self {
-        LogRow {
-            t: r.t,
-            reference: Some(r.reference),
-            ee: Some(r.ee),
-            theta: Some(r.theta),
-            theta_dot: Some(r.theta_dot),
-            u: Some(r.u),
-            plant_accel_max: Some(r.plant_accel_max),
-            type1_z: Some(&r.type1_z),
-            type2_delta: Some(&r.type2_delta),
-            ref_z: Some(r.ref_z),
-            ref_delta: Some(r.ref_delta),
-            det_j: Some(r.det_j),
-            slack: Some(r.slack),
-            solve_us: Some(r.solve_us),
-            sqp_iterations: Some(r.sqp_iterations),
-            qp_iterations: Some(r.qp_iterations),
-            status: Some(r.status),
+impl LogRow<'_> {
+    /// Writes the row's fields for a log with `type1` and `type2` test points, separated
+    /// by commas, without a line end; it allocates nothing.
+    pub fn write_fields(&self, w: &mut impl Write, type1: usize, type2: usize) -> io::Result<()> {
+        write!(w, "{:.3}", self.t)?;
+        for pose in [&self.reference, &self.ee] {
+            many(w, pose.as_ref().map(|v| &v[..]), 7, |w, x| {
+                write!(w, "{x:.6}")
+            })?;
         }
+        for joints in [&self.theta, &self.theta_dot, &self.u] {
+            many(w, joints.as_ref().map(|v| &v[..]), 6, |w, x| {
+                write!(w, "{x:.6}")
+            })?;
+        }
+        one(w, self.plant_accel_max, |w, x| write!(w, "{x:.4}"))?;
+        many(w, self.type1_z, type1, |w, x| write!(w, "{x:.5}"))?;
+        many(w, self.type2_delta, type2, |w, x| write!(w, "{x:.5}"))?;
+        one(w, self.ref_z, |w, x| write!(w, "{x:.5}"))?;
+        one(w, self.ref_delta, |w, x| write!(w, "{x:.5}"))?;
+        one(w, self.det_j, |w, x| write!(w, "{x:.4e}"))?;
+        one(w, self.slack, |w, x| write!(w, "{x:.3e}"))?;
+        one(w, self.solve_us, |w, x| write!(w, "{x:.1}"))?;
+        one(w, self.sqp_iterations, |w, x| write!(w, "{x}"))?;
+        one(w, self.qp_iterations, |w, x| write!(w, "{x}"))?;
+        one(w, self.status, |w, x| write!(w, "{x}"))
     }
 
-    /// The row's fields for a log with `type1` and `type2` test points.
+    /// The row's fields as strings (for tests and tools; [`LogRow::write_fields`] is what
+    /// the logs use).
     pub fn fields(&self, type1: usize, type2: usize) -> Vec<String> {
-        fn many(out: &mut Vec<String>, v: Option<&[f64]>, n: usize, f: fn(f64) -> String) {
-            for i in 0..n {
-                out.push(v.and_then(|v| v.get(i)).map(|x| f(*x)).unwrap_or_default());
-            }
-        }
-        fn one<T>(v: Option<T>, f: impl Fn(T) -> String) -> String {
-            v.map(f).unwrap_or_default()
-        }
-        let f6 = |x: f64| format!("{x:.6}");
-        let f5 = |x: f64| format!("{x:.5}");
-        let mut out = vec![format!("{:.3}", self.t)];
-        many(&mut out, self.reference.as_ref().map(|v| &v[..]), 7, f6);
-        many(&mut out, self.ee.as_ref().map(|v| &v[..]), 7, f6);
-        many(&mut out, self.theta.as_ref().map(|v| &v[..]), 6, f6);
-        many(&mut out, self.theta_dot.as_ref().map(|v| &v[..]), 6, f6);
-        many(&mut out, self.u.as_ref().map(|v| &v[..]), 6, f6);
-        out.push(one(self.plant_accel_max, |x| format!("{x:.4}")));
-        many(&mut out, self.type1_z, type1, f5);
-        many(&mut out, self.type2_delta, type2, f5);
-        out.push(one(self.ref_z, f5));
-        out.push(one(self.ref_delta, f5));
-        out.push(one(self.det_j, |x| format!("{x:.4e}")));
-        out.push(one(self.slack, |x| format!("{x:.3e}")));
-        out.push(one(self.solve_us, |x| format!("{x:.1}")));
-        out.push(one(self.sqp_iterations, |x| x.to_string()));
-        out.push(one(self.qp_iterations, |x| x.to_string()));
-        out.push(one(self.status, |x| x.to_string()));
-        out
+        let mut line = Vec::new();
+        self.write_fields(&mut line, type1, type2)
+            .expect("writing to memory does not fail");
+        String::from_utf8_lossy(&line)
+            .split(',')
+            .map(str::to_string)
+            .collect()
     }
 }
 
-/// Writes a simulation's records as `log.csv` (what `teleop sim` writes).
-pub fn write_log(path: &Path, log: &[StepRecord]) -> Result<()> {
-    let file =
-        std::fs::File::create(path).with_context(|| format!("cannot create {}", path.display()))?;
-    let mut w = BufWriter::new(file);
-    let n1 = log.first().map(|r| r.type1_z.len()).unwrap_or(0);
-    let n2 = log.first().map(|r| r.type2_delta.len()).unwrap_or(0);
-    writeln!(w, "{}", header(n1, n2).join(","))?;
-    for r in log {
-        writeln!(w, "{}", LogRow::of_record(r).fields(n1, n2).join(","))?;
+/// Writes `,` and then `n` fields of `values` (an empty field where there is no value).
+fn many<W: Write>(
+    w: &mut W,
+    values: Option<&[f64]>,
+    n: usize,
+    format: impl Fn(&mut W, f64) -> io::Result<()>,
+) -> io::Result<()> {
+    for i in 0..n {
+        one(w, values.and_then(|v| v.get(i)).copied(), &format)?;
     }
-    w.flush()
-        .with_context(|| format!("writing {}", path.display()))?;
     Ok(())
+}
+
+/// Writes `,` and then `value`, if there is one.
+fn one<W: Write, T>(
+    w: &mut W,
+    value: Option<T>,
+    format: impl Fn(&mut W, T) -> io::Result<()>,
+) -> io::Result<()> {
+    w.write_all(b",")?;
+    match value {
+        Some(v) => format(w, v),
+        None => Ok(()),
+    }
 }
 
 #[cfg(test)]
 mod tests {
     use super::*;
-    use clap::Parser;
-
-    #[derive(Parser)]
-    struct Sim {
-        #[command(flatten)]
-        args: crate::cli::sim::SimArgs,
-    }
-
-    /// `teleop sim`'s own log.csv and this module's, for the same (deterministic) run, agree
-    /// in every column but the wall-clock solve time.
-    #[test]
-    fn same_format_as_teleop_sims_log() {
-        let dir = std::env::temp_dir().join(format!("teleop-logcsv-{}", std::process::id()));
-        let out = dir.join("sim");
-        let sim = Sim::parse_from([
-            "sim",
-            "--duration",
-            "1.5",
-            "--arm",
-            "in-process",
-            "--quiet",
-            "--out",
-            out.to_str().unwrap(),
-        ]);
-        crate::cli::sim::run_cli(&sim.args).unwrap();
-        let theirs = std::fs::read_to_string(out.join("log.csv")).unwrap();
-        let scenario = crate::scenario::PaperScenario::new();
-        let options = crate::sim::SimOptions {
-            duration: 1.5,
-            ..Default::default()
-        };
-        let result = crate::sim::run(&scenario, &options, |_| {}, &mut |_| {}).unwrap();
-        let ours_path = dir.join("ours.csv");
-        write_log(&ours_path, &result.log).unwrap();
-        let ours = std::fs::read_to_string(&ours_path).unwrap();
-        let (h_theirs, h_ours) = (theirs.lines().next().unwrap(), ours.lines().next().unwrap());
-        assert_eq!(h_theirs, h_ours);
-        let solve = h_ours.split(',').position(|c| c == "solve_us").unwrap();
-        let strip = |l: &str| {
-            l.split(',')
-                .enumerate()
-                .filter(|(i, _)| *i != solve)
-                .map(|(_, f)| f.to_string())
-                .collect::<Vec<_>>()
-        };
-        assert_eq!(theirs.lines().count(), ours.lines().count());
-        assert!(theirs.lines().count() > 10);
-        for (a, b) in theirs.lines().zip(ours.lines()) {
-            assert_eq!(strip(a), strip(b));
-        }
-        let _ = std::fs::remove_dir_all(&dir);
-    }
-
     #[test]
     fn absent_values_are_empty_fields() {
         let row = LogRow {

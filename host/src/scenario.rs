@@ -164,10 +164,10 @@ impl SampledScenario {
         }
         let mut samples: Vec<(f64, Pose)> = Vec::new();
         for (index, line) in lines {
-            if crate::cli::numbers::is_blank_or_comment(line) {
+            if crate::numbers::is_blank_or_comment(line) {
                 continue;
             }
-            let v = crate::cli::numbers::parse_array::<8>(line)
+            let v = crate::numbers::parse_array::<8>(line)
                 .with_context(|| format!("{}:{}", path.display(), index + 1))?;
             let q = Quat::new(v[4], v[5], v[6], v[7]);
             let norm = q.norm();

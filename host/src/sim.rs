@@ -2,10 +2,15 @@
 //! (a lagging, acceleration-limited velocity servo, not the MPC's model) towards a hand
 //! reference, with every figure a user checks the controller by.
 
-use crate::live::rt::thread_cpu_time;
+use crate::log_csv::{header, LogRow};
+use crate::pacing::{rehearsal_lead, wait_for_sample, Pacing};
+use crate::rt::thread_cpu_time;
 use crate::scenario::{start_joints, Scenario};
 use crate::sim_emulated::EmulatedArm;
+use anyhow::Context;
 use serde::Serialize;
+use std::io::{BufWriter, Write};
+use std::path::Path;
 use std::sync::atomic::{AtomicBool, Ordering};
 use std::sync::Arc;
 use std::time::Instant;
@@ -40,36 +45,6 @@ pub struct SimOptions {
     /// How the steps are spaced in wall time. For timing the arm in process; the emulated
     /// arm keeps wall time itself.
     pub pacing: Pacing,
-}
-
-/// How a simulation spaces its control steps in wall time.
-#[derive(Clone, Copy, Debug, PartialEq, Eq)]
-pub enum Pacing {
-    /// As fast as the CPU allows, each step straight after the one before.
-    BackToBack,
-    /// One step every Ts, waiting as `teleop run` does between samples
-    /// ([`wait_for_sample`](crate::live::wait_for_sample): asleep, or with `rehearse`
-    /// rehearsing from [`rehearsal_lead`](crate::live::rehearsal_lead) before the step).
-    Live,
-    /// Every other step waits as under `Live` (a period after the step before), the others
-    /// run back to back: the steps k ≥ 1 with k + `phase` even wait (phase 0 or 1; step 0
-    /// never does). Two runs of opposite phases time every step after the first both ways,
-    /// minutes apart at most, for a paired comparison on a machine whose speed drifts.
-    Alternate {
-        /// 0: the even steps wait; 1: the odd ones.
-        phase: usize,
-    },
-}
-
-impl Pacing {
-    /// True when step `step` waits for its sample as the live loop does.
-    pub fn waits(self, step: usize) -> bool {
-        match self {
-            Pacing::BackToBack => false,
-            Pacing::Live => step > 0,
-            Pacing::Alternate { phase } => step > 0 && (step + phase) % 2 == 0,
-        }
-    }
 }
 
 /// Where the simulated UR5 of a simulation runs.
@@ -154,6 +129,48 @@ pub struct StepRecord {
     pub qp_work: u32,
     /// How the optimization ended.
     pub status: &'static str,
+}
+
+impl StepRecord {
+    /// The record as a row of `log.csv`.
+    pub fn log_row(&self) -> LogRow<'_> {
+        LogRow {
+            t: self.t,
+            reference: Some(self.reference),
+            ee: Some(self.ee),
+            theta: Some(self.theta),
+            theta_dot: Some(self.theta_dot),
+            u: Some(self.u),
+            plant_accel_max: Some(self.plant_accel_max),
+            type1_z: Some(&self.type1_z),
+            type2_delta: Some(&self.type2_delta),
+            ref_z: Some(self.ref_z),
+            ref_delta: Some(self.ref_delta),
+            det_j: Some(self.det_j),
+            slack: Some(self.slack),
+            solve_us: Some(self.solve_us),
+            sqp_iterations: Some(self.sqp_iterations),
+            qp_iterations: Some(self.qp_iterations),
+            status: Some(self.status),
+        }
+    }
+}
+
+/// Writes a simulation's records as `log.csv` (what `teleop sim` writes).
+pub fn write_log(path: &Path, log: &[StepRecord]) -> anyhow::Result<()> {
+    let file =
+        std::fs::File::create(path).with_context(|| format!("cannot create {}", path.display()))?;
+    let mut w = BufWriter::new(file);
+    let n1 = log.first().map(|r| r.type1_z.len()).unwrap_or(0);
+    let n2 = log.first().map(|r| r.type2_delta.len()).unwrap_or(0);
+    writeln!(w, "{}", header(n1, n2).join(","))?;
+    for r in log {
+        r.log_row().write_fields(&mut w, n1, n2)?;
+        writeln!(w)?;
+    }
+    w.flush()
+        .with_context(|| format!("writing {}", path.display()))?;
+    Ok(())
 }
 
 /// Summary statistics of a distribution of solve times (µs).
@@ -396,7 +413,7 @@ pub fn run(
     let mut rehearsal: Option<(RobotState, [Pose; MAX_HORIZON])> = None;
     let mut next_step = Instant::now();
     let period = std::time::Duration::from_secs_f64(ts);
-    let lead = crate::live::rehearsal_lead(ts);
+    let lead = rehearsal_lead(ts);
     for step in 0..steps {
         if options
             .stop
@@ -420,7 +437,7 @@ pub fn run(
         };
         if options.pacing.waits(step) {
             // The step (and its rehearsal) waits as the live loop's does.
-            crate::live::wait_for_sample(next_step, lead, rehearse_last);
+            wait_for_sample(next_step, lead, rehearse_last);
             next_step = next_step.max(Instant::now()) + period;
         } else {
             rehearse_last();

@@ -1,6 +1,6 @@
 //! `teleop ellipsoid`: the Type-2 obstacle ellipsoid of a box or a vertex list.
 
-use super::numbers::{is_blank_or_comment, parse_array};
+use crate::numbers::{is_blank_or_comment, parse_array};
 use anyhow::{bail, Context, Result};
 use clap::Args;
 use serde_json::json;

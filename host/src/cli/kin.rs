@@ -1,7 +1,7 @@
 //! `teleop kin`: forward kinematics of joint vectors read from stdin, one JSON object a line.
 
-use super::numbers::{is_blank_or_comment, parse_array};
 use super::robot::RobotModel;
+use crate::numbers::{is_blank_or_comment, parse_array};
 use anyhow::{bail, Result};
 use clap::Args;
 use serde_json::json;

@@ -3,7 +3,6 @@
 pub mod ellipsoid;
 pub mod emulate_ur;
 pub mod kin;
-pub mod numbers;
 pub mod qp;
 pub mod robot;
 pub mod run;

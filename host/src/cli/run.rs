@@ -9,9 +9,8 @@ use crate::live::forecast::LinearForecaster;
 use crate::live::mpc_controller::MpcController;
 use crate::live::session_log::SessionLog;
 use crate::live::tracker_source::{Calibration, TrackerPoseSource};
-use crate::live::{
-    rt, Controller, Forecaster, LiveLoop, LoopOptions, Operator, PoseSource, RunStats,
-};
+use crate::live::{Controller, Forecaster, LiveLoop, LoopOptions, Operator, PoseSource, RunStats};
+use crate::rt;
 use anyhow::{bail, Context};
 use clap::Args;
 use std::path::PathBuf;

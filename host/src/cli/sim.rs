@@ -96,7 +96,7 @@ pub fn load_scenario(args: &SimArgs) -> Result<Box<dyn Scenario>> {
         }
         let shoulder = match &args.shoulder {
             Some(s) => {
-                Vec3::from(super::numbers::parse_array::<3>(s).context("--shoulder takes x,y,z")?)
+                Vec3::from(crate::numbers::parse_array::<3>(s).context("--shoulder takes x,y,z")?)
             }
             None => default_shoulder(),
         };
@@ -226,7 +226,7 @@ pub fn run_cli(args: &SimArgs) -> Result<()> {
         serde_json::to_string_pretty(&result.summary)? + "\n",
     )
     .with_context(|| format!("cannot write {}", summary_path.display()))?;
-    crate::log_csv::write_log(&args.out.join("log.csv"), &result.log)?;
+    crate::sim::write_log(&args.out.join("log.csv"), &result.log)?;
     write_plots(&args.out, &result.log, &options)?;
     let s = &result.summary;
     let mut out = std::io::stdout().lock();

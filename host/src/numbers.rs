@@ -1,4 +1,5 @@
-//! Parsing of the plain number lists the command line takes (joint vectors, vertices).
+//! Parsing of the plain number lists that the command line and the scenario files take (joint
+//! vectors, vertices, CSV rows).
 
 use anyhow::{bail, Context, Result};
 

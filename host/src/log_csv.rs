@@ -77,7 +77,12 @@ pub struct LogRow<'a> {
 impl LogRow<'_> {
     /// Writes the row's fields for a log with `type1` and `type2` test points, separated
     /// by commas, without a line end; it allocates nothing.
-    pub fn write_fields(&self, w: &mut impl Write, type1: usize, type2: usize) -> io::Result<()> {
+    pub fn write_fields<W: Write + ?Sized>(
+        &self,
+        w: &mut W,
+        type1: usize,
+        type2: usize,
+    ) -> io::Result<()> {
         write!(w, "{:.3}", self.t)?;
         for pose in [&self.reference, &self.ee] {
             many(w, pose.as_ref().map(|v| &v[..]), 7, |w, x| {
@@ -116,7 +121,7 @@ impl LogRow<'_> {
 }
 
 /// Writes `,` and then `n` fields of `values` (an empty field where there is no value).
-fn many<W: Write>(
+fn many<W: Write + ?Sized>(
     w: &mut W,
     values: Option<&[f64]>,
     n: usize,
@@ -129,7 +134,7 @@ fn many<W: Write>(
 }
 
 /// Writes `,` and then `value`, if there is one.
-fn one<W: Write, T>(
+fn one<W: Write + ?Sized, T>(
     w: &mut W,
     value: Option<T>,
     format: impl Fn(&mut W, T) -> io::Result<()>,

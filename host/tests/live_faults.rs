@@ -7,6 +7,8 @@
 use std::sync::atomic::Ordering;
 use std::sync::{Arc, Mutex};
 use std::time::{Duration, Instant};
+use teleop_core::forecast::Pose;
+use teleop_core::kinematics::Quat;
 use teleop_core::mpc::MpcConfig;
 use teleop_core::types::{Joints, Vec3};
 use teleop_host::live::config::LiveConfig;
@@ -16,8 +18,8 @@ use teleop_host::live::mpc_controller::MpcController;
 use teleop_host::live::session_log::{MemoryLog, SessionLog};
 use teleop_host::live::Forecaster;
 use teleop_host::live::{
-    ControlError, Controller, HandPose, HoldForecast, LiveLoop, LoopOptions, Operator, Phase,
-    PoseSource, SpeedPlan,
+    ControlError, Controller, HoldForecast, LiveLoop, LoopOptions, Operator, Phase, PoseSource,
+    SpeedPlan,
 };
 use teleop_host::scenario::{start_joints, start_pose};
 use teleop_ur::client::{ClientConfig, ReconnectingClient};
@@ -31,11 +33,12 @@ struct PStandIn {
 }
 
 impl Controller for PStandIn {
-    fn step(&mut self, s: &RobotState, f: &[HandPose]) -> Result<SpeedPlan, ControlError> {
+    fn step(&mut self, s: &RobotState, f: &[Pose]) -> Result<SpeedPlan, ControlError> {
         let h = f
             .first()
             .ok_or_else(|| ControlError::Failed("empty forecast".into()))?;
-        let target = self.q_ref + Joints::from_row_slice(&[h.p[0], h.p[1], h.p[2], 0.0, 0.0, 0.0]);
+        let p = h.position;
+        let target = self.q_ref + Joints::from_row_slice(&[p[0], p[1], p[2], 0.0, 0.0, 0.0]);
         let u = ((target - s.q) * 2.0).map(|v| v.clamp(-1.0, 1.0));
         Ok(SpeedPlan { now: u, next: u })
     }
@@ -43,17 +46,17 @@ impl Controller for PStandIn {
 
 /// A tracker that can be silenced: the hand follows `path` (time in s → pose) until
 /// `silent` is set. (silenced, last pose and its arrival time).
-type TrackerState = (bool, Option<(HandPose, Instant)>);
+type TrackerState = (bool, Option<(Pose, Instant)>);
 
 #[derive(Clone)]
 struct MockTracker {
     inner: Arc<Mutex<TrackerState>>,
     t0: Instant,
-    path: fn(f64) -> HandPose,
+    path: fn(f64) -> Pose,
 }
 
 impl MockTracker {
-    fn new(path: fn(f64) -> HandPose) -> Self {
+    fn new(path: fn(f64) -> Pose) -> Self {
         Self {
             inner: Arc::new(Mutex::new((false, None))),
             t0: Instant::now(),
@@ -66,7 +69,7 @@ impl MockTracker {
 }
 
 impl PoseSource for MockTracker {
-    fn latest(&mut self) -> Option<(HandPose, Instant)> {
+    fn latest(&mut self) -> Option<(Pose, Instant)> {
         let mut g = self.inner.lock().unwrap();
         if !g.0 {
             let t = self.t0.elapsed().as_secs_f64();
@@ -77,21 +80,20 @@ impl PoseSource for MockTracker {
 }
 
 /// The stand-in's "pose": joint offsets, a slow sine on the first joint.
-fn joint_sweep(t: f64) -> HandPose {
-    HandPose {
-        p: Vec3::new(0.4 * (t * 1.5).sin(), 0.2 * t.min(1.0), 0.0),
-        q: [1.0, 0.0, 0.0, 0.0],
-    }
+fn joint_sweep(t: f64) -> Pose {
+    Pose::new(
+        Vec3::new(0.4 * (t * 1.5).sin(), 0.2 * t.min(1.0), 0.0),
+        Quat::new(1.0, 0.0, 0.0, 0.0),
+    )
 }
 
 /// A hand in the robot base frame sweeping ±0.15 m sideways around the start pose, its
 /// orientation held.
-fn hand_sweep(t: f64) -> HandPose {
+fn hand_sweep(t: f64) -> Pose {
     let start = start_pose();
-    let q = start.orientation;
-    HandPose {
-        p: start.position + Vec3::new(0.0, 0.15 * (t * 1.5).sin(), 0.05 * t.min(1.0)),
-        q: [q[0], q[1], q[2], q[3]],
+    Pose {
+        position: start.position + Vec3::new(0.0, 0.15 * (t * 1.5).sin(), 0.05 * t.min(1.0)),
+        orientation: start.orientation,
     }
 }
 
@@ -136,7 +138,7 @@ fn rig_with<C: Controller, F: Forecaster>(
     version: (u32, u32),
     config: LiveConfig,
     controller: C,
-    path: fn(f64) -> HandPose,
+    path: fn(f64) -> Pose,
     forecaster: F,
     q0: Option<Joints>,
 ) -> Rig<C, F> {
@@ -371,7 +373,7 @@ struct SlowEveryThird {
 }
 
 impl Controller for SlowEveryThird {
-    fn step(&mut self, _s: &RobotState, _f: &[HandPose]) -> Result<SpeedPlan, ControlError> {
+    fn step(&mut self, _s: &RobotState, _f: &[Pose]) -> Result<SpeedPlan, ControlError> {
         self.n += 1;
         if self.n % 3 == 0 {
             std::thread::sleep(Duration::from_millis(30));
@@ -463,14 +465,14 @@ struct Recording {
 const REHEARSAL: Duration = Duration::from_micros(300);
 
 impl Controller for Recording {
-    fn step(&mut self, _s: &RobotState, _f: &[HandPose]) -> Result<SpeedPlan, ControlError> {
+    fn step(&mut self, _s: &RobotState, _f: &[Pose]) -> Result<SpeedPlan, ControlError> {
         self.events.lock().unwrap().push('S');
         Ok(SpeedPlan {
             now: Joints::zeros(),
             next: Joints::zeros(),
         })
     }
-    fn rehearse(&mut self) -> bool {
+    fn rehearse(&mut self, _forecast: &[Pose]) -> bool {
         let start = Instant::now();
         while start.elapsed() < REHEARSAL {
             std::hint::spin_loop();

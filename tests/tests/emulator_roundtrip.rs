@@ -8,6 +8,7 @@
 use std::sync::atomic::{AtomicBool, Ordering};
 use std::sync::{Arc, Mutex};
 use std::time::{Duration, Instant};
+use teleop_core::forecast::Pose;
 use teleop_core::kinematics::{ur_manipulability, Arm};
 use teleop_core::mpc::MpcConfig;
 use teleop_host::live::config::LiveConfig;
@@ -15,8 +16,7 @@ use teleop_host::live::forecast::LinearForecaster;
 use teleop_host::live::mpc_config::mpc_config;
 use teleop_host::live::mpc_controller::MpcController;
 use teleop_host::live::{
-    ControlError, Controller, HandPose, LiveLoop, LoopOptions, Operator, Phase, PoseSource,
-    SpeedPlan,
+    ControlError, Controller, LiveLoop, LoopOptions, Operator, Phase, PoseSource, SpeedPlan,
 };
 use teleop_host::scenario::{start_joints, PaperScenario, Scenario};
 use teleop_host::sim::{self, SimOptions};
@@ -35,20 +35,12 @@ struct ScenarioSource {
 }
 
 impl PoseSource for ScenarioSource {
-    fn latest(&mut self) -> Option<(HandPose, Instant)> {
+    fn latest(&mut self) -> Option<(Pose, Instant)> {
         let now = Instant::now();
         let t = now
             .duration_since(*self.t0.get_or_insert(now))
             .as_secs_f64();
-        let p = self.scenario.pose(t);
-        let q = p.orientation;
-        Some((
-            HandPose {
-                p: p.position,
-                q: [q[0], q[1], q[2], q[3]],
-            },
-            now,
-        ))
+        Some((self.scenario.pose(t), now))
     }
 }
 
@@ -59,7 +51,7 @@ struct Recorded {
 }
 
 impl Controller for Recorded {
-    fn step(&mut self, s: &RobotState, f: &[HandPose]) -> Result<SpeedPlan, ControlError> {
+    fn step(&mut self, s: &RobotState, f: &[Pose]) -> Result<SpeedPlan, ControlError> {
         let r = self.inner.step(s, f);
         let mut m = self.max_accel.lock().unwrap();
         if let Some(rep) = self.inner.last_report() {

@@ -20,13 +20,20 @@ pub const FRAME_QUEUE_CAPACITY: usize = 4096;
 /// Window over which [`LinkStats::rate_hz`] counts frames.
 const RATE_WINDOW: Duration = Duration::from_secs(1);
 
-/// The newest hand pose and how long ago it arrived.
+/// The newest hand pose and when it arrived.
 #[derive(Debug, Clone, Copy, PartialEq)]
 pub struct TrackedPose {
     /// The decoded frame.
     pub frame: Frame,
+    /// When the frame was decoded on the host.
+    pub received: Instant,
+}
+
+impl TrackedPose {
     /// Time since the frame was decoded on the host: the pose's staleness.
-    pub age: Duration,
+    pub fn age(&self) -> Duration {
+        self.received.elapsed()
+    }
 }
 
 /// The link's health, as [`TrackerLink::stats`] reports it.
@@ -100,10 +107,8 @@ impl TrackerLink {
     /// The newest pose and its age, or `None` before the first frame.
     pub fn latest(&self) -> Option<TrackedPose> {
         let s = lock(&self.shared.0);
-        s.latest.map(|(frame, at)| TrackedPose {
-            frame,
-            age: at.elapsed(),
-        })
+        s.latest
+            .map(|(frame, received)| TrackedPose { frame, received })
     }
 
     /// Every frame decoded since the previous call, oldest first.

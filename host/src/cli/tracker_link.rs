@@ -211,7 +211,7 @@ fn print_status(link: &TrackerLink, args: &TrackerPortArgs) {
                 "calibrated": p.frame.status.calibrated(),
                 "mag_disturbance": p.frame.status.magnetic_disturbance(),
                 "sensor_fault": p.frame.status.sensor_fault(),
-                "age_s": p.age.as_secs_f64(),
+                "age_s": p.age().as_secs_f64(),
             })
         });
         println!("{}", json!({ "pose": pose, "link": stats_json(&s) }));
@@ -238,7 +238,7 @@ fn print_status(link: &TrackerLink, args: &TrackerPortArgs) {
                 f.seq,
                 f.timestamp_us as f64 * 1e-6,
                 f.elbow_rad.map_or("-".into(), |e| format!("{:.1}°", e.to_degrees())),
-                p.age.as_secs_f64() * 1e3,
+                p.age().as_secs_f64() * 1e3,
                 s.rate_hz,
                 c.crc_errors,
                 c.resyncs,

@@ -1,8 +1,7 @@
 //! [`LinearForecaster`]: the core's straight-line hand forecast
 //! ([`LinearExtrapolation`]) behind the live loop's [`Forecaster`] trait.
 
-use super::{Forecaster, HandPose};
-use crate::live::mpc_controller::core_pose;
+use super::Forecaster;
 use std::time::Instant;
 use teleop_core::forecast::{HandPredictor, LinearExtrapolation, Pose};
 
@@ -13,8 +12,7 @@ use teleop_core::forecast::{HandPredictor, LinearExtrapolation, Pose};
 pub struct LinearForecaster {
     predictor: LinearExtrapolation,
     origin: Instant,
-    last: Option<(HandPose, Instant)>,
-    out: Vec<Pose>,
+    last: Option<(Pose, Instant)>,
     /// Longest gap between poses (s) over which the velocity estimate is kept.
     pub restart_after: f64,
 }
@@ -27,7 +25,6 @@ impl LinearForecaster {
             predictor: LinearExtrapolation::default(),
             origin: Instant::now(),
             last: None,
-            out: Vec::new(),
             restart_after: 0.25,
         }
     }
@@ -40,14 +37,7 @@ impl Default for LinearForecaster {
 }
 
 impl Forecaster for LinearForecaster {
-    fn forecast(
-        &mut self,
-        latest: &HandPose,
-        at: Instant,
-        n: usize,
-        ts: f64,
-        out: &mut Vec<HandPose>,
-    ) {
+    fn forecast(&mut self, latest: &Pose, at: Instant, ts: f64, out: &mut [Pose]) {
         let seen = self.last.is_some_and(|(p, t)| p == *latest && t == at);
         if !seen {
             if let Some((_, t)) = self.last {
@@ -56,22 +46,11 @@ impl Forecaster for LinearForecaster {
                 }
             }
             let t = at.saturating_duration_since(self.origin).as_secs_f64();
-            self.predictor.observe(t, &core_pose(latest));
+            self.predictor.observe(t, latest);
             self.last = Some((*latest, at));
         }
-        self.out.clear();
-        self.out.resize(n, core_pose(latest));
-        self.predictor.forecast(ts, &mut self.out);
-        out.clear();
-        out.extend(self.out.iter().map(|p| HandPose {
-            p: p.position,
-            q: [
-                p.orientation[0],
-                p.orientation[1],
-                p.orientation[2],
-                p.orientation[3],
-            ],
-        }));
+        out.fill(*latest);
+        self.predictor.forecast(ts, out);
     }
 }
 
@@ -79,35 +58,33 @@ impl Forecaster for LinearForecaster {
 mod tests {
     use super::*;
     use std::time::Duration;
+    use teleop_core::kinematics::Quat;
     use teleop_core::types::Vec3;
 
-    fn pose(x: f64) -> HandPose {
-        HandPose {
-            p: Vec3::new(x, 0.2, 0.3),
-            q: [0.0, 0.6, 0.8, 0.0],
-        }
+    fn pose(x: f64) -> Pose {
+        Pose::new(Vec3::new(x, 0.2, 0.3), Quat::new(0.0, 0.6, 0.8, 0.0))
     }
 
     #[test]
     fn a_steady_hand_motion_is_extrapolated_along_its_line() {
         let mut f = LinearForecaster::new();
         let t0 = Instant::now();
-        let mut out = Vec::new();
+        let mut out = [pose(0.0); 10];
         // 0.5 m/s along x, a pose every 10 ms for 1 s; asked twice per pose (dedup).
         for k in 0..=100 {
             let at = t0 + Duration::from_millis(10 * k);
-            f.forecast(&pose(0.005 * k as f64), at, 10, 0.1, &mut out);
-            f.forecast(&pose(0.005 * k as f64), at, 10, 0.1, &mut out);
+            f.forecast(&pose(0.005 * k as f64), at, 0.1, &mut out);
+            f.forecast(&pose(0.005 * k as f64), at, 0.1, &mut out);
         }
         assert_eq!(out.len(), 10);
         for (k, p) in out.iter().enumerate() {
             let expect = 0.5 + 0.5 * 0.1 * (k + 1) as f64;
             assert!(
-                (p.p[0] - expect).abs() < 1e-3,
+                (p.position[0] - expect).abs() < 1e-3,
                 "node {k}: {} vs {expect}",
-                p.p[0]
+                p.position[0]
             );
-            assert_eq!(p.q, [0.0, 0.6, 0.8, 0.0]);
+            assert_eq!(p.orientation, pose(0.0).orientation);
         }
     }
 
@@ -115,10 +92,13 @@ mod tests {
     fn a_gap_restarts_the_velocity_estimate() {
         let mut f = LinearForecaster::new();
         let t0 = Instant::now();
-        let mut out = Vec::new();
-        f.forecast(&pose(0.0), t0, 3, 0.1, &mut out);
+        let mut out = [pose(0.0); 3];
+        f.forecast(&pose(0.0), t0, 0.1, &mut out);
         // The hand reappears 0.5 m away after 1 s of silence: no 0.5 m/s phantom motion.
-        f.forecast(&pose(0.5), t0 + Duration::from_secs(1), 3, 0.1, &mut out);
-        assert!(out.iter().all(|p| (p.p[0] - 0.5).abs() < 1e-12), "{out:?}");
+        f.forecast(&pose(0.5), t0 + Duration::from_secs(1), 0.1, &mut out);
+        assert!(
+            out.iter().all(|p| (p.position[0] - 0.5).abs() < 1e-12),
+            "{out:?}"
+        );
     }
 }

@@ -27,54 +27,33 @@ use session_log::{Row, SessionLog};
 use std::sync::atomic::{AtomicBool, Ordering};
 use std::sync::Arc;
 use std::time::{Duration, Instant};
+use teleop_core::forecast::Pose;
+use teleop_core::kinematics::Quat;
+use teleop_core::mpc::{MpcStatus, MAX_HORIZON};
 use teleop_core::types::{Joints, Vec3};
 use teleop_ur::client::ReconnectingClient;
 use teleop_ur::{RobotState, SafetyMode, UrError};
 
-/// A hand pose in the robot base frame: position (m) and unit quaternion (w, x, y, z).
-#[derive(Debug, Clone, Copy, PartialEq)]
-pub struct HandPose {
-    /// Position (m).
-    pub p: Vec3,
-    /// Orientation, unit quaternion (w, x, y, z).
-    pub q: [f64; 4],
-}
-
 /// The tracker side: the newest calibrated hand pose and when it arrived.
 pub trait PoseSource {
-    /// The newest pose (already mapped into the robot base frame) and its arrival time,
-    /// or `None` if none has arrived yet.
-    fn latest(&mut self) -> Option<(HandPose, Instant)>;
+    /// The newest hand pose, already mapped into the robot base frame (position in m,
+    /// unit quaternion), and its arrival time, or `None` if none has arrived yet.
+    fn latest(&mut self) -> Option<(Pose, Instant)>;
 }
 
 /// Hand-pose forecast over the horizon.
 pub trait Forecaster {
-    /// Fills `out` with `n` predicted poses, `ts` apart, starting one sample ahead;
-    /// `latest` arrived at `at`.
-    fn forecast(
-        &mut self,
-        latest: &HandPose,
-        at: Instant,
-        n: usize,
-        ts: f64,
-        out: &mut Vec<HandPose>,
-    );
+    /// Fills every pose of `out` (the loop's storage, one pose per horizon node) with the
+    /// predicted hand pose, `ts` apart, starting one sample ahead; `latest` arrived at `at`.
+    fn forecast(&mut self, latest: &Pose, at: Instant, ts: f64, out: &mut [Pose]);
 }
 
 /// The trivial forecast: the hand stays where it is (stand-in until the core forecast).
 pub struct HoldForecast;
 
 impl Forecaster for HoldForecast {
-    fn forecast(
-        &mut self,
-        latest: &HandPose,
-        _at: Instant,
-        n: usize,
-        _ts: f64,
-        out: &mut Vec<HandPose>,
-    ) {
-        out.clear();
-        out.extend(std::iter::repeat_n(*latest, n));
+    fn forecast(&mut self, latest: &Pose, _at: Instant, _ts: f64, out: &mut [Pose]) {
+        out.fill(*latest);
     }
 }
 
@@ -91,7 +70,18 @@ pub struct SpeedPlan {
 /// Why a controller step produced no command.
 #[derive(Debug, thiserror::Error)]
 pub enum ControlError {
-    /// The solver failed (status text).
+    /// The MPC ended the step with a status that gives no plan to follow.
+    #[error("controller failed: MPC {}", .0.as_str())]
+    Mpc(MpcStatus),
+    /// The forecast holds fewer poses than the controller's horizon.
+    #[error("controller failed: forecast of {got} poses for a horizon of {needed}")]
+    ForecastTooShort {
+        /// Poses in the forecast.
+        got: usize,
+        /// The controller's horizon (nodes).
+        needed: usize,
+    },
+    /// Any other controller's failure, in its words.
     #[error("controller failed: {0}")]
     Failed(String),
 }
@@ -107,24 +97,21 @@ pub struct Diagnostics {
     pub sqp_iterations: u32,
     /// QP iterations summed over the SQP steps.
     pub qp_iterations: u32,
-    /// How the optimization ended (short name).
-    pub status: &'static str,
+    /// How the optimization ended.
+    pub status: MpcStatus,
 }
 
 /// The MPC (or any controller): robot state and hand forecast in, joint speeds out.
 pub trait Controller {
     /// Computes the command for this sample.
-    fn step(
-        &mut self,
-        state: &RobotState,
-        forecast: &[HandPose],
-    ) -> Result<SpeedPlan, ControlError>;
+    fn step(&mut self, state: &RobotState, forecast: &[Pose]) -> Result<SpeedPlan, ControlError>;
     /// Forgets warm-start data (after a stop, before resuming from the actual state).
     fn reset(&mut self) {}
-    /// Runs the last step's computation again without changing what the next step does,
-    /// shortly before it, so that it starts with its code and data in the caches (see
-    /// `Mpc::rehearse`); true if it did. Nothing to do by default, or before a first step.
-    fn rehearse(&mut self) -> bool {
+    /// Runs the last step's computation again, on its state and on `forecast` (the one
+    /// it was given), without changing what the next step does, shortly before it, so that
+    /// it starts with its code and data in the caches (see `Mpc::rehearse`); true if it
+    /// did. Nothing to do by default, or before a first step.
+    fn rehearse(&mut self, _forecast: &[Pose]) -> bool {
         false
     }
     /// The figures of the last step, if the controller has any.
@@ -243,7 +230,10 @@ pub struct LiveLoop<C, P, F, R> {
     phase: Phase,
     last_sent: Joints,
     fallback: Option<Joints>,
-    forecast: Vec<HandPose>,
+    /// The hand forecast of the current (or last) sample: one pose per horizon node.
+    forecast: [Pose; MAX_HORIZON],
+    /// Nodes of the forecast in use: the configured horizon, at most [`MAX_HORIZON`].
+    horizon: usize,
     start: Instant,
     had_state: bool,
     /// Counters.
@@ -265,6 +255,8 @@ impl<C: Controller, P: PoseSource, F: Forecaster, R: RobotLink> LiveLoop<C, P, F
             log,
             dry_run,
         } = options;
+        let horizon = config.control.horizon.min(MAX_HORIZON);
+        let at_origin = Pose::new(Vec3::zeros(), Quat::new(1.0, 0.0, 0.0, 0.0));
         Self {
             config,
             controller,
@@ -277,7 +269,8 @@ impl<C: Controller, P: PoseSource, F: Forecaster, R: RobotLink> LiveLoop<C, P, F
             phase: Phase::WaitingForArm,
             last_sent: Joints::zeros(),
             fallback: None,
-            forecast: Vec::new(),
+            forecast: [at_origin; MAX_HORIZON],
+            horizon,
             start: Instant::now(),
             had_state: false,
             stats: RunStats::default(),
@@ -319,31 +312,59 @@ impl<C: Controller, P: PoseSource, F: Forecaster, R: RobotLink> LiveLoop<C, P, F
     }
 
     /// One sample. Returns `false` once a requested stop has completed.
+    ///
+    /// In order: an exit request, the robot's state (lost or not yet connected), its
+    /// safety mode, the operator's arming and the tracker watchdog may each end the sample
+    /// early (with a row in the log); otherwise the hand is forecast, the controller runs
+    /// under the deadline monitor, and the command goes out within the limits.
     pub fn step(&mut self) -> bool {
-        let ts = self.config.control.ts;
-        let accel = self.config.limits.accel;
         self.stats.steps += 1;
         let state = self.robot.state();
-        // Exit request.
         if self.operator.stop.load(Ordering::SeqCst) {
-            if self.phase != Phase::Stopping {
-                self.set_phase(Phase::Stopping, "stop requested: decelerating to rest");
-                self.stop_arm();
-            }
-            let at_rest = state.as_ref().map(|s| s.qd.amax() < 1e-3).unwrap_or(true);
-            self.write_row(state.as_ref().ok(), None, None, 0.0, None);
-            return !at_rest;
+            return self.stopping(state.ok());
         }
-        let s = match state {
+        let Some(s) = self.connected(state) else {
+            self.write_row(None, None, None, 0.0, None);
+            return true;
+        };
+        if !(self.motion_allowed(&s) && self.armed()) {
+            self.write_row(Some(&s), None, None, 0.0, None);
+            return true;
+        }
+        let Some((hand, hand_at)) = self.fresh_hand() else {
+            self.write_row(Some(&s), None, None, 0.0, None);
+            return true;
+        };
+        let ts = self.config.control.ts;
+        let forecast = &mut self.forecast[..self.horizon];
+        self.forecaster.forecast(&hand, hand_at, ts, forecast);
+        let (command, solve) = self.control(&s);
+        let sent = self.send_within_limits(command);
+        let diagnostics = self.controller.diagnostics();
+        self.write_row(Some(&s), Some(&hand), Some(&sent), solve, diagnostics);
+        true
+    }
+
+    /// A requested stop: decelerate to rest; false once at rest (or without a state).
+    fn stopping(&mut self, state: Option<RobotState>) -> bool {
+        if self.phase != Phase::Stopping {
+            self.set_phase(Phase::Stopping, "stop requested: decelerating to rest");
+            self.stop_arm();
+        }
+        let at_rest = state.map(|s| s.qd.amax() < 1e-3).unwrap_or(true);
+        self.write_row(state.as_ref(), None, None, 0.0, None);
+        !at_rest
+    }
+
+    /// The robot's state, or `None` when there is none: not connected yet (nothing was
+    /// lost), or lost (stop, and wait for the reconnection and a re-arm).
+    fn connected(&mut self, state: Result<RobotState, UrError>) -> Option<RobotState> {
+        match state {
             Ok(s) => {
                 self.had_state = true;
-                s
+                Some(s)
             }
-            Err(_) if !self.had_state => {
-                // Not connected yet: nothing was lost.
-                self.write_row(None, None, None, 0.0, None);
-                return true;
-            }
+            Err(_) if !self.had_state => None,
             Err(e) => {
                 // An Enter pressed before or during the loss must not re-arm after it.
                 self.operator.arm.store(false, Ordering::SeqCst);
@@ -357,10 +378,14 @@ impl<C: Controller, P: PoseSource, F: Forecaster, R: RobotLink> LiveLoop<C, P, F
                         ),
                     );
                 }
-                self.write_row(None, None, None, 0.0, None);
-                return true;
+                None
             }
-        };
+        }
+    }
+
+    /// False while the robot's safety mode forbids motion (a hold until it is normal again
+    /// and the operator re-arms); after a hold or a loss, back to waiting for the arm.
+    fn motion_allowed(&mut self, s: &RobotState) -> bool {
         if !s.safety_mode.allows_motion() {
             if self.phase != Phase::SafetyHold {
                 self.stats.safety_holds += 1;
@@ -375,8 +400,7 @@ impl<C: Controller, P: PoseSource, F: Forecaster, R: RobotLink> LiveLoop<C, P, F
                 );
             }
             self.operator.arm.store(false, Ordering::SeqCst);
-            self.write_row(Some(&s), None, None, 0.0, None);
-            return true;
+            return false;
         }
         if matches!(self.phase, Phase::SafetyHold | Phase::RobotLost) {
             // Only a press made from now on re-arms.
@@ -386,50 +410,55 @@ impl<C: Controller, P: PoseSource, F: Forecaster, R: RobotLink> LiveLoop<C, P, F
                 "robot normal again: waiting for the operator to re-arm",
             );
         }
+        true
+    }
+
+    /// True once the operator has armed (the controller then starts afresh).
+    fn armed(&mut self) -> bool {
         if self.phase == Phase::WaitingForArm {
-            if self.operator.arm.swap(false, Ordering::SeqCst) {
-                self.controller.reset();
-                self.set_phase(Phase::Tracking, "armed");
-            } else {
-                self.write_row(Some(&s), None, None, 0.0, None);
-                return true;
+            if !self.operator.arm.swap(false, Ordering::SeqCst) {
+                return false;
             }
+            self.controller.reset();
+            self.set_phase(Phase::Tracking, "armed");
         }
-        // Tracker watchdog.
-        let pose = self.source.latest();
-        let fresh = pose
-            .filter(|(_, at)| at.elapsed().as_secs_f64() <= self.config.watchdog.tracker_timeout);
-        let Some((hand, hand_at)) = fresh else {
+        true
+    }
+
+    /// The tracker watchdog: the newest hand pose if it is fresh; otherwise the arm
+    /// decelerates to rest until poses return (and the controller then starts afresh).
+    fn fresh_hand(&mut self) -> Option<(Pose, Instant)> {
+        let timeout = self.config.watchdog.tracker_timeout;
+        let fresh = self
+            .source
+            .latest()
+            .filter(|(_, at)| at.elapsed().as_secs_f64() <= timeout);
+        if fresh.is_none() {
             if self.phase != Phase::TrackerLost {
                 self.stats.tracker_losses += 1;
                 self.stop_arm();
                 self.set_phase(Phase::TrackerLost, "tracker silent: decelerating to rest");
             }
-            self.write_row(Some(&s), None, None, 0.0, None);
-            return true;
-        };
-        if self.phase == Phase::TrackerLost {
+        } else if self.phase == Phase::TrackerLost {
             self.controller.reset();
             self.set_phase(
                 Phase::Tracking,
                 "tracker back: resuming from the actual state",
             );
         }
-        // Controller with deadline monitor.
-        let mut forecast = std::mem::take(&mut self.forecast);
-        self.forecaster.forecast(
-            &hand,
-            hand_at,
-            self.config.control.horizon,
-            ts,
-            &mut forecast,
-        );
+        fresh
+    }
+
+    /// The controller on the forecast, under the deadline monitor: the command to send and
+    /// the controller's time (s). A late or failed step sends the previous plan's next
+    /// input instead.
+    fn control(&mut self, s: &RobotState) -> (Joints, f64) {
+        let ts = self.config.control.ts;
         let t0 = Instant::now();
-        let result = self.controller.step(&s, &forecast);
-        self.forecast = forecast;
+        let result = self.controller.step(s, &self.forecast[..self.horizon]);
         let solve = t0.elapsed().as_secs_f64();
         let budget = ts * self.config.control.deadline_fraction;
-        let cmd = match result {
+        let command = match result {
             Ok(plan) if solve <= budget => {
                 self.fallback = Some(plan.next);
                 plan.now
@@ -446,15 +475,22 @@ impl<C: Controller, P: PoseSource, F: Forecaster, R: RobotLink> LiveLoop<C, P, F
                 self.fallback.take().unwrap_or(Joints::zeros())
             }
         };
-        // Last line of defence: speed and acceleration limits on what is sent.
+        (command, solve)
+    }
+
+    /// The last line of defence: `command` clamped to the speed and acceleration limits,
+    /// streamed as `speedj` (unless a dry run); returns what was sent.
+    fn send_within_limits(&mut self, command: Joints) -> Joints {
+        let ts = self.config.control.ts;
+        let accel = self.config.limits.accel;
         let vmax = self.config.limits.speed;
         let dv = accel * ts;
         let clamped = Joints::from_fn(|i, _| {
-            cmd[i]
+            command[i]
                 .clamp(-vmax, vmax)
                 .clamp(self.last_sent[i] - dv, self.last_sent[i] + dv)
         });
-        if (clamped - cmd).amax() > 1e-9 {
+        if (clamped - command).amax() > 1e-9 {
             log::debug!("live: command clamped to the limits");
         }
         self.stats.max_command = self.stats.max_command.max(clamped.amax());
@@ -471,15 +507,13 @@ impl<C: Controller, P: PoseSource, F: Forecaster, R: RobotLink> LiveLoop<C, P, F
                 self.event(&format!("speedj not sent: {e}"));
             }
         }
-        let diagnostics = self.controller.diagnostics();
-        self.write_row(Some(&s), Some(&hand), Some(&clamped), solve, diagnostics);
-        true
+        clamped
     }
 
     fn write_row(
         &mut self,
         s: Option<&RobotState>,
-        hand: Option<&HandPose>,
+        hand: Option<&Pose>,
         cmd: Option<&Joints>,
         solve: f64,
         diagnostics: Option<Diagnostics>,
@@ -517,8 +551,8 @@ impl<C: Controller, P: PoseSource, F: Forecaster, R: RobotLink> LiveLoop<C, P, F
                 continue;
             }
             // Rehearse the sample a little before it is due, then wait for it.
-            let controller = &mut self.controller;
-            if wait_for_sample(next, lead, || controller.rehearse()) {
+            let (controller, forecast) = (&mut self.controller, &self.forecast[..self.horizon]);
+            if wait_for_sample(next, lead, || controller.rehearse(forecast)) {
                 self.stats.rehearsal_overruns += 1;
                 log::debug!("rehearsal ended after its sample was due");
             }

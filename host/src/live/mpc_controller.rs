@@ -3,16 +3,14 @@
 //! ([`StepReport::speed_command`]); the fallback for a deadline miss is the speed the plan
 //! reaches one sample later, with its second input.
 
-use super::{ControlError, Controller, Diagnostics, HandPose, SpeedPlan};
+use super::{ControlError, Controller, Diagnostics, SpeedPlan};
 use teleop_core::forecast::Pose;
-use teleop_core::kinematics::Quat;
-use teleop_core::mpc::{Mpc, MpcConfig, RobotState, StepReport, MAX_HORIZON};
+use teleop_core::mpc::{Mpc, MpcConfig, RobotState, StepReport};
 use teleop_ur::RobotState as UrState;
 
 /// The core MPC as a live-loop controller (boxed: the MPC's fixed storage is ~0.5 MB).
 pub struct MpcController {
     mpc: Box<Mpc>,
-    forecast: [Pose; MAX_HORIZON],
     last: Option<StepReport>,
     /// The state of the last step, for [`Controller::rehearse`] (none after a reset).
     last_state: Option<RobotState>,
@@ -21,10 +19,8 @@ pub struct MpcController {
 impl MpcController {
     /// A controller for `config` (validated here).
     pub fn new(config: MpcConfig) -> Result<Self, teleop_core::mpc::ConfigError> {
-        let start = Pose::new(Default::default(), Quat::new(1.0, 0.0, 0.0, 0.0));
         Ok(Self {
             mpc: Box::new(Mpc::new(config)?),
-            forecast: [start; MAX_HORIZON],
             last: None,
             last_state: None,
         })
@@ -39,37 +35,31 @@ impl MpcController {
     pub fn last_report(&self) -> Option<&StepReport> {
         self.last.as_ref()
     }
-}
 
-/// A live-loop hand pose as a core pose.
-pub fn core_pose(h: &HandPose) -> Pose {
-    Pose::new(h.p, Quat::new(h.q[0], h.q[1], h.q[2], h.q[3]))
+    /// The first `horizon` poses of `forecast`, or why there are not enough.
+    fn horizon_of<'f>(&self, forecast: &'f [Pose]) -> Result<&'f [Pose], ControlError> {
+        let needed = self.mpc.config().horizon;
+        forecast
+            .get(..needed)
+            .ok_or(ControlError::ForecastTooShort {
+                got: forecast.len(),
+                needed,
+            })
+    }
 }
 
 impl Controller for MpcController {
-    fn step(&mut self, state: &UrState, forecast: &[HandPose]) -> Result<SpeedPlan, ControlError> {
-        let n = self.mpc.config().horizon;
-        if forecast.len() < n {
-            return Err(ControlError::Failed(format!(
-                "forecast of {} poses for a horizon of {n}",
-                forecast.len()
-            )));
-        }
-        for (slot, h) in self.forecast.iter_mut().zip(&forecast[..n]) {
-            *slot = core_pose(h);
-        }
+    fn step(&mut self, state: &UrState, forecast: &[Pose]) -> Result<SpeedPlan, ControlError> {
+        let forecast = self.horizon_of(forecast)?;
         let s = RobotState {
             theta: state.q,
             theta_dot: state.qd,
         };
-        let report = self.mpc.step(&s, &self.forecast[..n]);
+        let report = self.mpc.step(&s, forecast);
         self.last = Some(report);
         self.last_state = Some(s);
         if !report.status.is_ok() {
-            return Err(ControlError::Failed(format!(
-                "MPC {}",
-                report.status.as_str()
-            )));
+            return Err(ControlError::Mpc(report.status));
         }
         let ts = self.mpc.config().ts;
         let plan = self.mpc.plan();
@@ -86,12 +76,11 @@ impl Controller for MpcController {
         self.last_state = None;
     }
 
-    fn rehearse(&mut self) -> bool {
-        let Some(s) = self.last_state else {
+    fn rehearse(&mut self, forecast: &[Pose]) -> bool {
+        let (Some(s), Ok(forecast)) = (self.last_state, self.horizon_of(forecast)) else {
             return false;
         };
-        let n = self.mpc.config().horizon;
-        self.mpc.rehearse(&s, &self.forecast[..n]);
+        self.mpc.rehearse(&s, forecast);
         true
     }
 
@@ -101,7 +90,7 @@ impl Controller for MpcController {
             max_slack: r.max_slack,
             sqp_iterations: r.sqp_iterations,
             qp_iterations: r.qp_iterations,
-            status: r.status.as_str(),
+            status: r.status,
         })
     }
 }

@@ -6,11 +6,13 @@
 //! sent, rad/s) and `event` (a fault or phase change, quoted). `plant_accel_max` is the
 //! arm's measured |Δθ̇|/Δt between samples. Absent values are empty fields.
 
-use super::{Diagnostics, HandPose};
+use super::Diagnostics;
 use crate::log_csv::{header, LogRow};
 use std::io::Write;
+use teleop_core::forecast::Pose;
 use teleop_core::kinematics::quaternion::align_sign;
-use teleop_core::kinematics::{ur_manipulability, Arm, Quat};
+use teleop_core::kinematics::{ur_manipulability, Arm};
+use teleop_core::mpc::config::MAX_TEST_POINTS;
 use teleop_core::mpc::MpcConfig;
 use teleop_core::types::Joints;
 use teleop_ur::RobotState;
@@ -23,8 +25,8 @@ pub struct Row<'a> {
     pub phase: &'a str,
     /// Robot state, if available.
     pub state: Option<RobotState>,
-    /// Hand pose used, if any.
-    pub hand: Option<HandPose>,
+    /// Hand pose used, if any (robot base frame).
+    pub hand: Option<Pose>,
     /// Command sent, if any (rad/s).
     pub command: Option<Joints>,
     /// The controller's figures of this sample, if it ran.
@@ -86,52 +88,55 @@ impl SessionLog {
         h
     }
 
-    fn write(&mut self, line: String) {
-        if !self.failed && writeln!(self.out, "{line}").is_err() {
+    /// Writes one line with `fields`; after a failed write, further lines are lost (and
+    /// said so once). Allocates nothing.
+    fn write_line(&mut self, fields: impl FnOnce(&mut dyn Write) -> std::io::Result<()>) {
+        if self.failed {
+            return;
+        }
+        let written = fields(&mut self.out).and_then(|()| self.out.write_all(b"\n"));
+        if written.is_err() {
             self.failed = true;
             log::error!("session log: write failed; further rows are lost");
         }
     }
 
-    /// Appends a sample row.
+    /// Appends a sample row. Allocates nothing (the control thread writes it every sample).
     pub fn row(&mut self, r: &Row) {
         let c = &self.config;
         let (n1, n2) = (c.type1_points.len(), c.type2_points.len());
         let ellipsoid = c.ellipsoids.first();
-        let reference = r
-            .hand
-            .map(|h| [h.p[0], h.p[1], h.p[2], h.q[0], h.q[1], h.q[2], h.q[3]]);
+        let reference = r.hand.map(|h| {
+            let (p, q) = (h.position, h.orientation);
+            [p[0], p[1], p[2], q[0], q[1], q[2], q[3]]
+        });
         let mut row = LogRow {
             t: r.t,
             reference,
-            ref_z: r.hand.map(|h| h.p[2]),
-            ref_delta: r
-                .hand
-                .map(|h| ellipsoid.map(|e| e.delta(&h.p)).unwrap_or(f64::INFINITY)),
+            ref_z: r.hand.map(|h| h.position[2]),
+            ref_delta: r.hand.map(|h| {
+                ellipsoid
+                    .map(|e| e.delta(&h.position))
+                    .unwrap_or(f64::INFINITY)
+            }),
             ..Default::default()
         };
-        let (mut z, mut delta) = (Vec::new(), Vec::new());
+        let mut z = heapless::Vec::<f64, MAX_TEST_POINTS>::new();
+        let mut delta = heapless::Vec::<f64, MAX_TEST_POINTS>::new();
         if let Some(s) = &r.state {
             let frames = self.arm.frames(&s.q);
             let mut q = frames.ee_quaternion();
             if let Some(h) = &r.hand {
-                q = align_sign(&q, &Quat::new(h.q[0], h.q[1], h.q[2], h.q[3]));
+                q = align_sign(&q, &h.orientation);
             }
             let p = frames.ee_position();
             row.ee = Some([p[0], p[1], p[2], q[0], q[1], q[2], q[3]]);
             row.theta = Some(s.q.into());
             row.theta_dot = Some(s.qd.into());
-            z = c
-                .type1_points
-                .iter()
-                .map(|t| t.position(&frames)[2])
-                .collect();
+            // The config holds at most MAX_TEST_POINTS of each: nothing is left out.
+            z.extend(c.type1_points.iter().map(|t| t.position(&frames)[2]));
             if let Some(e) = ellipsoid {
-                delta = c
-                    .type2_points
-                    .iter()
-                    .map(|t| e.delta(&t.position(&frames)))
-                    .collect();
+                delta.extend(c.type2_points.iter().map(|t| e.delta(&t.position(&frames))));
             }
             row.det_j = Some(ur_manipulability(&c.dh, &frames).det.abs());
             if let Some((t0, qd0)) = self.previous {
@@ -149,33 +154,33 @@ impl SessionLog {
             row.slack = Some(d.max_slack);
             row.sqp_iterations = Some(d.sqp_iterations);
             row.qp_iterations = Some(d.qp_iterations);
-            row.status = Some(d.status);
+            row.status = Some(d.status.as_str());
         }
         if r.command.is_some() || r.diagnostics.is_some() {
             row.solve_us = Some(r.solve_s * 1e6);
         }
-        let mut fields = row.fields(n1, n2);
-        fields.push(r.phase.to_string());
-        match r.command {
-            Some(v) => fields.extend(v.iter().map(|x| format!("{x:.6}"))),
-            None => fields.extend(std::iter::repeat_n(String::new(), 6)),
-        }
-        fields.push(String::new());
-        self.write(fields.join(","));
+        let (phase, command) = (r.phase, r.command);
+        self.write_line(|w| {
+            row.write_fields(w, n1, n2)?;
+            write!(w, ",{phase}")?;
+            match command {
+                Some(v) => v.iter().try_for_each(|x| write!(w, ",{x:.6}"))?,
+                None => w.write_all(b",,,,,,")?,
+            }
+            // The event column, empty.
+            w.write_all(b",")
+        });
     }
 
     /// Appends an event row (a fault, a phase change).
     pub fn event(&mut self, t: f64, phase: &str, what: &str) {
         let what = what.replace(['"', '\n'], " ");
-        let mut fields = vec![format!("{t:.3}")];
-        fields.extend(std::iter::repeat_n(
-            String::new(),
-            self.columns - 1 - LIVE_COLUMNS.len(),
-        ));
-        fields.push(phase.to_string());
-        fields.extend(std::iter::repeat_n(String::new(), 6));
-        fields.push(format!("\"{what}\""));
-        self.write(fields.join(","));
+        let empty = self.columns - 1 - LIVE_COLUMNS.len();
+        self.write_line(|w| {
+            write!(w, "{t:.3}")?;
+            (0..empty).try_for_each(|_| w.write_all(b","))?;
+            write!(w, ",{phase},,,,,,,\"{what}\"")
+        });
     }
 
     /// Flushes buffered rows.
@@ -237,11 +242,7 @@ mod tests {
             safety_mode: SafetyMode::Normal,
         };
         let start = crate::scenario::start_pose();
-        let o = start.orientation;
-        let hand = HandPose {
-            p: start.position,
-            q: [o[0], o[1], o[2], o[3]],
-        };
+        let hand = start;
         log.row(&Row {
             t: 0.1,
             phase: "tracking",
@@ -253,7 +254,7 @@ mod tests {
                 max_slack: 0.0,
                 sqp_iterations: 5,
                 qp_iterations: 12,
-                status: "sqp_iteration_limit",
+                status: teleop_core::mpc::MpcStatus::SqpIterationLimit,
             }),
             solve_s: 0.0012,
         });

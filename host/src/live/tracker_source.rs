@@ -9,8 +9,9 @@
 //! q = R · q_hand.
 
 use super::config::MappingSection;
-use super::{HandPose, PoseSource};
+use super::PoseSource;
 use std::time::Instant;
+use teleop_core::forecast::Pose;
 use teleop_core::kinematics::quaternion::{align_sign, quat_mul, rotation_from_quat};
 use teleop_core::kinematics::Quat;
 use teleop_core::types::{Mat3, Vec3};
@@ -62,8 +63,9 @@ impl Calibration {
     }
 
     /// The hand pose `position` (m) and `orientation` (w, x, y, z), both in the shoulder
-    /// frame, in the robot base frame. Non-finite or zero quaternions are rejected.
-    pub fn map(&mut self, position: [f64; 3], orientation: [f64; 4]) -> Option<HandPose> {
+    /// frame, in the robot base frame (the quaternion normalized here, once). Non-finite or
+    /// zero quaternions are rejected.
+    pub fn map(&mut self, position: [f64; 3], orientation: [f64; 4]) -> Option<Pose> {
         let q = Quat::new(
             orientation[0],
             orientation[1],
@@ -94,9 +96,9 @@ impl Calibration {
             None => in_base,
         };
         self.last = Some(in_base);
-        Some(HandPose {
-            p,
-            q: [in_base[0], in_base[1], in_base[2], in_base[3]],
+        Some(Pose {
+            position: p,
+            orientation: in_base,
         })
     }
 }
@@ -106,7 +108,7 @@ pub struct TrackerPoseSource {
     link: TrackerLink,
     calibration: Calibration,
     last_seq: Option<u32>,
-    last: Option<(HandPose, Instant)>,
+    last: Option<(Pose, Instant)>,
     /// The newest frames are unusable (uncalibrated or faulted): said once, when it starts.
     ignoring: bool,
 }
@@ -134,7 +136,7 @@ impl PoseSource for TrackerPoseSource {
     /// calibration the tracker sends an identity pose (the hand at the shoulder), and a
     /// faulted frame repeats old values. Without a usable frame the pose ages, and the
     /// loop's tracker watchdog stops the arm.
-    fn latest(&mut self) -> Option<(HandPose, Instant)> {
+    fn latest(&mut self) -> Option<(Pose, Instant)> {
         let tracked = self.link.latest()?;
         let status = tracked.frame.status;
         let usable = status.calibrated() && !status.sensor_fault();
@@ -168,10 +170,7 @@ impl PoseSource for TrackerPoseSource {
             let orientation = h.orientation.map(f64::from);
             match self.calibration.map(position, orientation) {
                 Some(pose) => {
-                    let at = Instant::now()
-                        .checked_sub(tracked.age)
-                        .unwrap_or_else(Instant::now);
-                    self.last = Some((pose, at));
+                    self.last = Some((pose, tracked.received));
                     self.last_seq = Some(tracked.frame.seq);
                 }
                 None => log::warn!(
@@ -236,9 +235,11 @@ mod tests {
         for (t, p, q) in samples {
             let live = cal.map(p, [q[0], q[1], q[2], q[3]]).unwrap();
             let want = sim.pose(t);
-            assert!((live.p - want.position).norm() < 1e-9, "t = {t}");
-            let lq = Quat::new(live.q[0], live.q[1], live.q[2], live.q[3]);
-            assert!(angle_between(&lq, &want.orientation) < 1e-7, "t = {t}");
+            assert!((live.position - want.position).norm() < 1e-9, "t = {t}");
+            assert!(
+                angle_between(&live.orientation, &want.orientation) < 1e-7,
+                "t = {t}"
+            );
         }
         let _ = std::fs::remove_dir_all(&dir);
     }
@@ -256,12 +257,12 @@ mod tests {
         let mut cal = Calibration::new(&m);
         let pose = cal.map([0.1, 0.0, 0.0], [1.0, 0.0, 0.0, 0.0]).unwrap();
         assert!(
-            (pose.p - Vec3::new(1.0, 0.2, 0.1)).norm() < 1e-12,
+            (pose.position - Vec3::new(1.0, 0.2, 0.1)).norm() < 1e-12,
             "{:?}",
-            pose.p
+            pose.position
         );
         // Absolute: the identity hand orientation is R itself.
-        assert!((Quat::from(pose.q) - Quat::new(h, 0.0, 0.0, h)).norm() < 1e-12);
+        assert!((pose.orientation - Quat::new(h, 0.0, 0.0, h)).norm() < 1e-12);
         assert!(cal
             .map([f64::NAN, 0.0, 0.0], [1.0, 0.0, 0.0, 0.0])
             .is_none());

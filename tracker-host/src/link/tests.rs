@@ -58,7 +58,7 @@ fn counts_frames_gaps_crc_errors_and_resyncs() {
     assert!(link.take_frames().is_empty());
     let latest = link.latest().unwrap();
     assert_eq!(latest.frame, frame(8));
-    assert!(latest.age < Duration::from_secs(10));
+    assert!(latest.age() < Duration::from_secs(10));
 }
 
 /// A reader that hands out a fixed stream in small pieces, with timeouts in between,

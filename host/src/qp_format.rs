@@ -7,6 +7,7 @@ use anyhow::{anyhow, bail, Context, Result};
 use serde_json::{Map, Value};
 use std::io::BufRead;
 use std::path::Path;
+use teleop_core::mpc::MpcQpSolver;
 use teleop_core::qp::{DimensionError, QpProblem};
 
 /// One QP as read from a line: dense row-major data, absent bounds as ±∞.
@@ -280,6 +281,25 @@ fn bounds(o: &Map<String, Value>, key: &str, len: usize, absent: f64) -> Result<
             }
         })
         .collect()
+}
+
+/// The QP in the solver as a `teleop qp` record.
+pub fn record_of(solver: &MpcQpSolver, name: String) -> QpRecord {
+    let p = solver.problem();
+    let (n, m) = (p.n(), p.m());
+    QpRecord {
+        name: Some(name),
+        n,
+        m,
+        h: (0..n).flat_map(|r| p.h[r][..n].to_vec()).collect(),
+        g: p.g[..n].to_vec(),
+        a: (0..m).flat_map(|r| p.a[r][..n].to_vec()).collect(),
+        lb_a: p.lb_a[..m].to_vec(),
+        ub_a: p.ub_a[..m].to_vec(),
+        lb: p.lb[..n].to_vec(),
+        ub: p.ub[..n].to_vec(),
+        ref_obj: None,
+    }
 }
 
 #[cfg(test)]

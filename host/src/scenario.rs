@@ -262,3 +262,10 @@ impl Scenario for SampledScenario {
         )
     }
 }
+
+/// The paper's mapping of the operator's shoulder: the robot's shoulder (d1 above the base)
+/// raised by half the length of link 2.
+pub fn default_shoulder() -> Vec3 {
+    let dh = teleop_core::kinematics::DhTable::UR5;
+    Vec3::new(0.0, 0.0, dh.d[0] + 0.5 * dh.a[1].abs())
+}

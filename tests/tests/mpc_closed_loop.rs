@@ -4,8 +4,9 @@
 
 use teleop_core::forecast::{HandPredictor, LinearExtrapolation, Pose};
 use teleop_core::mpc::{Mpc, MpcConfig, RobotState, MAX_HORIZON};
-use teleop_host::cli::sim::{default_shoulder, record_of};
+use teleop_host::qp_format::record_of;
 use teleop_host::qp_format::QpRecord;
+use teleop_host::scenario::default_shoulder;
 use teleop_host::scenario::{
     start_joints, start_pose, PaperScenario, SampledScenario, Scenario, RECORDED_CLIPS,
 };

@@ -1,7 +1,8 @@
 //! `teleop sim`: the closed loop without hardware, with its summary, log and plots.
 
 use crate::plot::{figure, Panel, Series};
-use crate::qp_format::QpRecord;
+use crate::qp_format::record_of;
+use crate::scenario::default_shoulder;
 use crate::scenario::{start_pose, PaperScenario, SampledScenario, Scenario};
 use crate::sim::{run, SimArm, SimOptions, StepRecord};
 use anyhow::{bail, Context, Result};
@@ -115,13 +116,6 @@ pub fn load_scenario(args: &SimArgs) -> Result<Box<dyn Scenario>> {
         file if file.ends_with(".csv") => Ok(Box::new(SampledScenario::from_csv(Path::new(file))?)),
         other => bail!("unknown scenario `{other}`: use `paper` or a .csv file"),
     }
-}
-
-/// The paper's mapping of the operator's shoulder: the robot's shoulder (d1 above the base)
-/// raised by half the length of link 2.
-pub fn default_shoulder() -> Vec3 {
-    let dh = teleop_core::kinematics::DhTable::UR5;
-    Vec3::new(0.0, 0.0, dh.d[0] + 0.5 * dh.a[1].abs())
 }
 
 /// Runs `teleop sim`.
@@ -285,25 +279,6 @@ fn check_writable(dir: &Path) -> Result<()> {
     std::fs::write(&probe, b"").with_context(|| format!("cannot write into {}", dir.display()))?;
     let _ = std::fs::remove_file(&probe);
     Ok(())
-}
-
-/// The QP in the solver as a `teleop qp` record.
-pub fn record_of(solver: &MpcQpSolver, name: String) -> QpRecord {
-    let p = solver.problem();
-    let (n, m) = (p.n(), p.m());
-    QpRecord {
-        name: Some(name),
-        n,
-        m,
-        h: (0..n).flat_map(|r| p.h[r][..n].to_vec()).collect(),
-        g: p.g[..n].to_vec(),
-        a: (0..m).flat_map(|r| p.a[r][..n].to_vec()).collect(),
-        lb_a: p.lb_a[..m].to_vec(),
-        ub_a: p.ub_a[..m].to_vec(),
-        lb: p.lb[..n].to_vec(),
-        ub: p.ub[..n].to_vec(),
-        ref_obj: None,
-    }
 }
 
 fn mk(v: &[(String, Vec<f64>)]) -> Vec<Series<'_>> {

@@ -5,7 +5,7 @@
 
 use std::time::{Duration, Instant};
 
-/// How long before a sample the loop starts rehearsing it ([`Controller::rehearse`]) at a
+/// How long before a sample the live loop starts rehearsing it (`Controller::rehearse`) at a
 /// sample time `ts` (s): 5 ms, enough for a rehearsal of the slowest sample (its QP work is
 /// bounded; a cold one takes up to about 1.5 ms) after a sleep that overshoots by a
 /// millisecond or more. `None` (no rehearsal) when Ts is under 50 ms: the lead would then

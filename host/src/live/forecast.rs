@@ -1,7 +1,7 @@
 //! [`LinearForecaster`]: the core's straight-line hand forecast
 //! ([`LinearExtrapolation`]) behind the live loop's [`Forecaster`] trait.
 
-use super::Forecaster;
+use super::seams::Forecaster;
 use std::time::Instant;
 use teleop_core::forecast::{HandPredictor, LinearExtrapolation, Pose};
 

@@ -3,7 +3,7 @@
 //! ([`StepReport::speed_command`]); the fallback for a deadline miss is the speed the plan
 //! reaches one sample later, with its second input.
 
-use super::{ControlError, Controller, Diagnostics, SpeedPlan};
+use super::seams::{ControlError, Controller, Diagnostics, SpeedPlan};
 use teleop_core::forecast::Pose;
 use teleop_core::mpc::{Mpc, MpcConfig, RobotState, StepReport};
 use teleop_ur::RobotState as UrState;

@@ -6,7 +6,7 @@
 //! sent, rad/s) and `event` (a fault or phase change, quoted). `plant_accel_max` is the
 //! arm's measured |Δθ̇|/Δt between samples. Absent values are empty fields.
 
-use super::Diagnostics;
+use super::seams::Diagnostics;
 use crate::log_csv::{header, LogRow};
 use std::io::Write;
 use teleop_core::forecast::Pose;

@@ -9,7 +9,7 @@
 //! q = R · q_hand.
 
 use super::config::MappingSection;
-use super::PoseSource;
+use super::seams::PoseSource;
 use std::time::Instant;
 use teleop_core::forecast::Pose;
 use teleop_core::kinematics::quaternion::{align_sign, quat_mul, rotation_from_quat};

@@ -1,0 +1,438 @@
+//! [`LiveLoop`]: the loop itself, its phases, operator inputs and counters.
+
+use super::config::LiveConfig;
+use super::seams::{Controller, Diagnostics, Forecaster, PoseSource, RobotLink};
+use super::session_log::{Row, SessionLog};
+use crate::pacing::{rehearsal_lead, wait_for_sample};
+use std::sync::atomic::{AtomicBool, Ordering};
+use std::sync::Arc;
+use std::time::{Duration, Instant};
+use teleop_core::forecast::Pose;
+use teleop_core::kinematics::Quat;
+use teleop_core::mpc::MAX_HORIZON;
+use teleop_core::types::{Joints, Vec3};
+use teleop_ur::{RobotState, SafetyMode, UrError};
+
+/// What the loop is doing.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum Phase {
+    /// Waiting for the operator to arm (at start and after every hold).
+    WaitingForArm,
+    /// Following the hand.
+    Tracking,
+    /// Tracker silent: decelerating / at rest until poses return.
+    TrackerLost,
+    /// Robot state stale or connection lost.
+    RobotLost,
+    /// Safety stop on the robot: hold until normal and re-armed.
+    SafetyHold,
+    /// Stopping for exit.
+    Stopping,
+}
+
+impl Phase {
+    /// Name in the session log.
+    pub fn name(&self) -> &'static str {
+        match self {
+            Phase::WaitingForArm => "waiting_for_arm",
+            Phase::Tracking => "tracking",
+            Phase::TrackerLost => "tracker_lost",
+            Phase::RobotLost => "robot_lost",
+            Phase::SafetyHold => "safety_hold",
+            Phase::Stopping => "stopping",
+        }
+    }
+}
+
+/// Operator inputs shared with other threads (Ctrl-C handler, console).
+#[derive(Debug, Default)]
+pub struct Operator {
+    /// Set to arm / re-arm; the loop clears it when it takes effect.
+    pub arm: AtomicBool,
+    /// Set to request a controlled stop and exit.
+    pub stop: AtomicBool,
+}
+
+/// Counters of a run (also in the session log).
+#[derive(Debug, Clone, Default, PartialEq)]
+pub struct RunStats {
+    /// Samples run.
+    pub steps: u64,
+    /// Deadline misses.
+    pub deadline_misses: u64,
+    /// Largest |commanded speed| sent (rad/s).
+    pub max_command: f64,
+    /// Largest change between consecutive commands divided by Ts (rad/s²).
+    pub max_command_accel: f64,
+    /// Times the tracker watchdog fired.
+    pub tracker_losses: u64,
+    /// Times the robot was lost.
+    pub robot_losses: u64,
+    /// Safety holds.
+    pub safety_holds: u64,
+    /// Rehearsals that ended after their sample was due (the sample started late by the
+    /// overrun).
+    pub rehearsal_overruns: u64,
+}
+
+/// How a loop runs besides its parts.
+pub struct LoopOptions {
+    /// Operator inputs (arm, stop).
+    pub operator: Arc<Operator>,
+    /// Session log, if any.
+    pub log: Option<SessionLog>,
+    /// Compute everything, command nothing.
+    pub dry_run: bool,
+}
+
+/// The live loop: call [`LiveLoop::step`] every Ts (or [`LiveLoop::run`]).
+pub struct LiveLoop<C, P, F, R> {
+    config: LiveConfig,
+    controller: C,
+    source: P,
+    forecaster: F,
+    robot: R,
+    operator: Arc<Operator>,
+    log: Option<SessionLog>,
+    dry_run: bool,
+    phase: Phase,
+    last_sent: Joints,
+    fallback: Option<Joints>,
+    /// The hand forecast of the current (or last) sample: one pose per horizon node.
+    forecast: [Pose; MAX_HORIZON],
+    /// Nodes of the forecast in use: the configured horizon, at most [`MAX_HORIZON`].
+    horizon: usize,
+    start: Instant,
+    had_state: bool,
+    /// Counters.
+    pub stats: RunStats,
+}
+
+impl<C: Controller, P: PoseSource, F: Forecaster, R: RobotLink> LiveLoop<C, P, F, R> {
+    /// A loop (validated config), waiting for the operator to arm.
+    pub fn new(
+        config: LiveConfig,
+        controller: C,
+        source: P,
+        forecaster: F,
+        robot: R,
+        options: LoopOptions,
+    ) -> Self {
+        let LoopOptions {
+            operator,
+            log,
+            dry_run,
+        } = options;
+        let horizon = config.control.horizon.min(MAX_HORIZON);
+        let at_origin = Pose::new(Vec3::zeros(), Quat::new(1.0, 0.0, 0.0, 0.0));
+        Self {
+            config,
+            controller,
+            source,
+            forecaster,
+            robot,
+            operator,
+            log,
+            dry_run,
+            phase: Phase::WaitingForArm,
+            last_sent: Joints::zeros(),
+            fallback: None,
+            forecast: [at_origin; MAX_HORIZON],
+            horizon,
+            start: Instant::now(),
+            had_state: false,
+            stats: RunStats::default(),
+        }
+    }
+
+    /// The current phase.
+    pub fn phase(&self) -> Phase {
+        self.phase
+    }
+
+    /// The robot link (tests inspect it).
+    pub fn robot(&mut self) -> &mut R {
+        &mut self.robot
+    }
+
+    fn event(&mut self, what: &str) {
+        log::warn!("live: {what}");
+        if let Some(l) = &mut self.log {
+            l.event(self.start.elapsed().as_secs_f64(), self.phase.name(), what);
+        }
+    }
+
+    fn set_phase(&mut self, p: Phase, why: &str) {
+        if self.phase != p {
+            self.phase = p;
+            self.event(why);
+        }
+    }
+
+    fn stop_arm(&mut self) {
+        self.last_sent = Joints::zeros();
+        self.fallback = None;
+        if !self.dry_run {
+            if let Err(e) = self.robot.stopj(self.config.limits.accel) {
+                log::warn!("live: stopj not sent: {e}");
+            }
+        }
+    }
+
+    /// One sample. Returns `false` once a requested stop has completed.
+    ///
+    /// In order: an exit request, the robot's state (lost or not yet connected), its
+    /// safety mode, the operator's arming and the tracker watchdog may each end the sample
+    /// early (with a row in the log); otherwise the hand is forecast, the controller runs
+    /// under the deadline monitor, and the command goes out within the limits.
+    pub fn step(&mut self) -> bool {
+        self.stats.steps += 1;
+        let state = self.robot.state();
+        if self.operator.stop.load(Ordering::SeqCst) {
+            return self.stopping(state.ok());
+        }
+        let Some(s) = self.connected(state) else {
+            self.write_row(None, None, None, 0.0, None);
+            return true;
+        };
+        if !(self.motion_allowed(&s) && self.armed()) {
+            self.write_row(Some(&s), None, None, 0.0, None);
+            return true;
+        }
+        let Some((hand, hand_at)) = self.fresh_hand() else {
+            self.write_row(Some(&s), None, None, 0.0, None);
+            return true;
+        };
+        let ts = self.config.control.ts;
+        let forecast = &mut self.forecast[..self.horizon];
+        self.forecaster.forecast(&hand, hand_at, ts, forecast);
+        let (command, solve) = self.control(&s);
+        let sent = self.send_within_limits(command);
+        let diagnostics = self.controller.diagnostics();
+        self.write_row(Some(&s), Some(&hand), Some(&sent), solve, diagnostics);
+        true
+    }
+
+    /// A requested stop: decelerate to rest; false once at rest (or without a state).
+    fn stopping(&mut self, state: Option<RobotState>) -> bool {
+        if self.phase != Phase::Stopping {
+            self.set_phase(Phase::Stopping, "stop requested: decelerating to rest");
+            self.stop_arm();
+        }
+        let at_rest = state.map(|s| s.qd.amax() < 1e-3).unwrap_or(true);
+        self.write_row(state.as_ref(), None, None, 0.0, None);
+        !at_rest
+    }
+
+    /// The robot's state, or `None` when there is none: not connected yet (nothing was
+    /// lost), or lost (stop, and wait for the reconnection and a re-arm).
+    fn connected(&mut self, state: Result<RobotState, UrError>) -> Option<RobotState> {
+        match state {
+            Ok(s) => {
+                self.had_state = true;
+                Some(s)
+            }
+            Err(_) if !self.had_state => None,
+            Err(e) => {
+                // An Enter pressed before or during the loss must not re-arm after it.
+                self.operator.arm.store(false, Ordering::SeqCst);
+                if self.phase != Phase::RobotLost {
+                    self.stats.robot_losses += 1;
+                    self.stop_arm();
+                    self.set_phase(
+                        Phase::RobotLost,
+                        &format!(
+                            "robot state unavailable ({e}): stop, wait for reconnection and re-arm"
+                        ),
+                    );
+                }
+                None
+            }
+        }
+    }
+
+    /// False while the robot's safety mode forbids motion (a hold until it is normal again
+    /// and the operator re-arms); after a hold or a loss, back to waiting for the arm.
+    fn motion_allowed(&mut self, s: &RobotState) -> bool {
+        if !s.safety_mode.allows_motion() {
+            if self.phase != Phase::SafetyHold {
+                self.stats.safety_holds += 1;
+                self.last_sent = Joints::zeros();
+                self.fallback = None;
+                self.set_phase(
+                    Phase::SafetyHold,
+                    &format!(
+                        "robot safety mode {:?}: hold until normal and re-armed",
+                        s.safety_mode
+                    ),
+                );
+            }
+            self.operator.arm.store(false, Ordering::SeqCst);
+            return false;
+        }
+        if matches!(self.phase, Phase::SafetyHold | Phase::RobotLost) {
+            // Only a press made from now on re-arms.
+            self.operator.arm.store(false, Ordering::SeqCst);
+            self.set_phase(
+                Phase::WaitingForArm,
+                "robot normal again: waiting for the operator to re-arm",
+            );
+        }
+        true
+    }
+
+    /// True once the operator has armed (the controller then starts afresh).
+    fn armed(&mut self) -> bool {
+        if self.phase == Phase::WaitingForArm {
+            if !self.operator.arm.swap(false, Ordering::SeqCst) {
+                return false;
+            }
+            self.controller.reset();
+            self.set_phase(Phase::Tracking, "armed");
+        }
+        true
+    }
+
+    /// The tracker watchdog: the newest hand pose if it is fresh; otherwise the arm
+    /// decelerates to rest until poses return (and the controller then starts afresh).
+    fn fresh_hand(&mut self) -> Option<(Pose, Instant)> {
+        let timeout = self.config.watchdog.tracker_timeout;
+        let fresh = self
+            .source
+            .latest()
+            .filter(|(_, at)| at.elapsed().as_secs_f64() <= timeout);
+        if fresh.is_none() {
+            if self.phase != Phase::TrackerLost {
+                self.stats.tracker_losses += 1;
+                self.stop_arm();
+                self.set_phase(Phase::TrackerLost, "tracker silent: decelerating to rest");
+            }
+        } else if self.phase == Phase::TrackerLost {
+            self.controller.reset();
+            self.set_phase(
+                Phase::Tracking,
+                "tracker back: resuming from the actual state",
+            );
+        }
+        fresh
+    }
+
+    /// The controller on the forecast, under the deadline monitor: the command to send and
+    /// the controller's time (s). A late or failed step sends the previous plan's next
+    /// input instead.
+    fn control(&mut self, s: &RobotState) -> (Joints, f64) {
+        let ts = self.config.control.ts;
+        let t0 = Instant::now();
+        let result = self.controller.step(s, &self.forecast[..self.horizon]);
+        let solve = t0.elapsed().as_secs_f64();
+        let budget = ts * self.config.control.deadline_fraction;
+        let command = match result {
+            Ok(plan) if solve <= budget => {
+                self.fallback = Some(plan.next);
+                plan.now
+            }
+            Ok(plan) => {
+                self.stats.deadline_misses += 1;
+                let fb = self.fallback.take().unwrap_or(plan.now);
+                self.fallback = Some(plan.next);
+                self.event(&format!("deadline miss: controller took {:.1} ms (budget {:.1} ms); sent the previous plan's next input", solve * 1e3, budget * 1e3));
+                fb
+            }
+            Err(e) => {
+                self.event(&format!("{e}: sent the previous plan's next input"));
+                self.fallback.take().unwrap_or(Joints::zeros())
+            }
+        };
+        (command, solve)
+    }
+
+    /// The last line of defence: `command` clamped to the speed and acceleration limits,
+    /// streamed as `speedj` (unless a dry run); returns what was sent.
+    fn send_within_limits(&mut self, command: Joints) -> Joints {
+        let ts = self.config.control.ts;
+        let accel = self.config.limits.accel;
+        let vmax = self.config.limits.speed;
+        let dv = accel * ts;
+        let clamped = Joints::from_fn(|i, _| {
+            command[i]
+                .clamp(-vmax, vmax)
+                .clamp(self.last_sent[i] - dv, self.last_sent[i] + dv)
+        });
+        if (clamped - command).amax() > 1e-9 {
+            log::debug!("live: command clamped to the limits");
+        }
+        self.stats.max_command = self.stats.max_command.max(clamped.amax());
+        self.stats.max_command_accel = self
+            .stats
+            .max_command_accel
+            .max((clamped - self.last_sent).amax() / ts);
+        self.last_sent = clamped;
+        if !self.dry_run {
+            if let Err(e) = self
+                .robot
+                .speedj(clamped, accel, self.config.watchdog.speedj_hold)
+            {
+                self.event(&format!("speedj not sent: {e}"));
+            }
+        }
+        clamped
+    }
+
+    fn write_row(
+        &mut self,
+        s: Option<&RobotState>,
+        hand: Option<&Pose>,
+        cmd: Option<&Joints>,
+        solve: f64,
+        diagnostics: Option<Diagnostics>,
+    ) {
+        if let Some(l) = &mut self.log {
+            l.row(&Row {
+                t: self.start.elapsed().as_secs_f64(),
+                phase: self.phase.name(),
+                state: s.copied(),
+                hand: hand.copied(),
+                command: cmd.copied(),
+                diagnostics,
+                solve_s: solve,
+            });
+        }
+    }
+
+    /// Runs at Ts until a requested stop completes; `max_steps` bounds the run (tests).
+    pub fn run(&mut self, max_steps: Option<u64>) -> RunStats {
+        let period = Duration::from_secs_f64(self.config.control.ts);
+        let lead = rehearsal_lead(self.config.control.ts);
+        let mut next = Instant::now();
+        loop {
+            if !self.step() {
+                break;
+            }
+            if max_steps.is_some_and(|m| self.stats.steps >= m) {
+                break;
+            }
+            next += period;
+            let now = Instant::now();
+            if next <= now {
+                // The step overran its period: the next one starts at once.
+                next = now;
+                continue;
+            }
+            // Rehearse the sample a little before it is due, then wait for it.
+            let (controller, forecast) = (&mut self.controller, &self.forecast[..self.horizon]);
+            if wait_for_sample(next, lead, || controller.rehearse(forecast)) {
+                self.stats.rehearsal_overruns += 1;
+                log::debug!("rehearsal ended after its sample was due");
+            }
+        }
+        if let Some(l) = &mut self.log {
+            l.flush();
+        }
+        self.stats.clone()
+    }
+}
+
+/// True when `mode` lets the loop command motion.
+pub fn motion_allowed(mode: SafetyMode) -> bool {
+    mode.allows_motion()
+}

@@ -1,4 +1,5 @@
-//! `teleop`: the command-line entry point. Subcommands are listed in DESIGN §7.
+//! `teleop`: the command-line entry point. Every subcommand and flag is described in
+//! `docs/interfaces.md`.
 
 use clap::{Parser, Subcommand};
 use std::process::ExitCode;

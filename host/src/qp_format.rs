@@ -1,5 +1,5 @@
-//! The JSON-lines QP format of `teleop qp` (DESIGN §7): one QP a line,
-//! `{"n","m","H","g","A","lbA","ubA","lb","ub"}`, matrices dense row-major (a flat list or
+//! The JSON-lines QP format of `teleop qp` (described in `docs/file-formats.md`): one QP a
+//! line, `{"n","m","H","g","A","lbA","ubA","lb","ub"}`, matrices dense row-major (a flat list or
 //! a list of rows), `null` for an absent bound (or for a whole absent bound vector).
 //! Other fields are allowed; `name` and `ref_obj` (reference optimal objective) are kept.
 

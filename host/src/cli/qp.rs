@@ -1,5 +1,5 @@
 //! `teleop qp FILE.jsonl`: solve every QP of a JSON-lines file with the core solver and
-//! print one JSON result line per QP (DESIGN §7).
+//! print one JSON result line per QP (the format: `docs/file-formats.md`).
 
 use crate::qp_format;
 use crate::qp_run::{boxed_solver, solve_record, with_large_stack, HostWorkingSet};

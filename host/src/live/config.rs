@@ -285,7 +285,7 @@ impl Default for LiveConfig {
 
 /// A configuration problem, naming the key.
 #[derive(Debug, thiserror::Error)]
-pub enum ConfigError {
+pub enum LiveConfigError {
     /// The file cannot be read.
     #[error("cannot read {path}: {source}")]
     Read {
@@ -314,32 +314,32 @@ pub enum ConfigError {
 
 impl LiveConfig {
     /// Parses and validates TOML text; absent keys take the defaults.
-    pub fn from_toml(text: &str) -> Result<Self, ConfigError> {
-        let c: LiveConfig = toml::from_str(text).map_err(|e| ConfigError::Parse(e.to_string()))?;
+    pub fn from_toml(text: &str) -> Result<Self, LiveConfigError> {
+        let c: LiveConfig = toml::from_str(text).map_err(|e| LiveConfigError::Parse(e.to_string()))?;
         c.validate()?;
         Ok(c)
     }
 
     /// Reads, parses and validates a file.
-    pub fn load(path: &std::path::Path) -> Result<Self, ConfigError> {
-        let text = std::fs::read_to_string(path).map_err(|source| ConfigError::Read {
+    pub fn load(path: &std::path::Path) -> Result<Self, LiveConfigError> {
+        let text = std::fs::read_to_string(path).map_err(|source| LiveConfigError::Read {
             path: path.display().to_string(),
             source,
         })?;
         Self::from_toml(&text).map_err(|e| match e {
-            ConfigError::Parse(m) => ConfigError::Parse(format!("{}: {m}", path.display())),
+            LiveConfigError::Parse(m) => LiveConfigError::Parse(format!("{}: {m}", path.display())),
             e => e,
         })
     }
 
     /// Checks every value's range.
-    pub fn validate(&self) -> Result<(), ConfigError> {
+    pub fn validate(&self) -> Result<(), LiveConfigError> {
         fn bad(
             key: impl Into<String>,
             value: impl std::fmt::Debug,
             why: &'static str,
-        ) -> ConfigError {
-            ConfigError::Invalid {
+        ) -> LiveConfigError {
+            LiveConfigError::Invalid {
                 key: key.into(),
                 value: format!("{value:?}"),
                 why,

@@ -2,7 +2,7 @@
 //! core's [`MpcConfig`] (obstacles, test points, weights, limits, Ts, N, solver settings)
 //! and validates it with the core's own checks.
 
-use super::config::{ConfigError, LiveConfig, TestPoint};
+use super::config::{LiveConfigError, LiveConfig, TestPoint};
 use teleop_core::kinematics::DhTable;
 use teleop_core::mpc::config::{MAX_ELLIPSOIDS, MAX_PLANES, MAX_TEST_POINTS};
 use teleop_core::mpc::MpcConfig;
@@ -13,8 +13,8 @@ use teleop_core::types::{Joints, Mat3, Vec3};
 
 /// The core MPC configuration for `c` (the UR5's kinematics), validated by
 /// [`MpcConfig::validate`]; every error names the offending key.
-pub fn mpc_config(c: &LiveConfig) -> Result<MpcConfig, ConfigError> {
-    let too_many = |key: &str, n: usize, why: &'static str| ConfigError::Invalid {
+pub fn mpc_config(c: &LiveConfig) -> Result<MpcConfig, LiveConfigError> {
+    let too_many = |key: &str, n: usize, why: &'static str| LiveConfigError::Invalid {
         key: key.into(),
         value: format!("{n} entries"),
         why,
@@ -26,7 +26,7 @@ pub fn mpc_config(c: &LiveConfig) -> Result<MpcConfig, ConfigError> {
     let mut planes = heapless::Vec::new();
     for (i, p) in c.planes.iter().enumerate() {
         let h =
-            HalfSpace::new(Vec3::from(p.normal), p.offset).map_err(|e| ConfigError::Invalid {
+            HalfSpace::new(Vec3::from(p.normal), p.offset).map_err(|e| LiveConfigError::Invalid {
                 key: format!("planes[{i}] ({})", p.name),
                 value: format!("{:?}, {}", p.normal, p.offset),
                 why: geometry_why(e),
@@ -38,7 +38,7 @@ pub fn mpc_config(c: &LiveConfig) -> Result<MpcConfig, ConfigError> {
     let mut ellipsoids = heapless::Vec::new();
     for (i, e) in c.ellipsoids.iter().enumerate() {
         let m = Mat3::from_fn(|r, k| e.m[r][k]);
-        let el = Ellipsoid::new(Vec3::from(e.center), m).map_err(|err| ConfigError::Invalid {
+        let el = Ellipsoid::new(Vec3::from(e.center), m).map_err(|err| LiveConfigError::Invalid {
             key: format!("ellipsoids[{i}] ({})", e.name),
             value: format!("{:?}", e.m),
             why: geometry_why(err),
@@ -50,7 +50,7 @@ pub fn mpc_config(c: &LiveConfig) -> Result<MpcConfig, ConfigError> {
     let points =
         |key: &str,
          list: &[TestPoint]|
-         -> Result<heapless::Vec<test_points::TestPoint, MAX_TEST_POINTS>, ConfigError> {
+         -> Result<heapless::Vec<test_points::TestPoint, MAX_TEST_POINTS>, LiveConfigError> {
             let mut out = heapless::Vec::new();
             for t in list {
                 out.push(test_points::TestPoint::new(t.frame, t.offset, t.radius))
@@ -92,7 +92,7 @@ pub fn mpc_config(c: &LiveConfig) -> Result<MpcConfig, ConfigError> {
             ..Settings::DEFAULT
         },
     };
-    config.validate().map_err(ConfigError::Mpc)?;
+    config.validate().map_err(LiveConfigError::Mpc)?;
     Ok(config)
 }
 

@@ -10,6 +10,8 @@ use std::time::{Duration, Instant};
 /// bounded; a cold one takes up to about 1.5 ms) after a sleep that overshoots by a
 /// millisecond or more. `None` (no rehearsal) when Ts is under 50 ms: the lead would then
 /// be a tenth of the period or more.
+///
+/// [`Controller::rehearse`]: crate::live::Controller::rehearse
 pub fn rehearsal_lead(ts: f64) -> Option<Duration> {
     (ts >= 0.05).then_some(Duration::from_millis(5))
 }

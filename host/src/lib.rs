@@ -15,4 +15,3 @@ pub mod qp_run;
 pub mod rt;
 pub mod scenario;
 pub mod sim;
-pub mod sim_emulated;

@@ -2,12 +2,14 @@
 //! (a lagging, acceleration-limited velocity servo, not the MPC's model) towards a hand
 //! reference, with every figure a user checks the controller by.
 
+pub mod emulated;
+
 use crate::log_csv::{header, LogRow};
 use crate::pacing::{rehearsal_lead, wait_for_sample, Pacing};
 use crate::rt::thread_cpu_time;
 use crate::scenario::{start_joints, Scenario};
-use crate::sim_emulated::EmulatedArm;
 use anyhow::Context;
+use emulated::EmulatedArm;
 use serde::Serialize;
 use std::io::{BufWriter, Write};
 use std::path::Path;

@@ -8,7 +8,8 @@ use super::primary::{self, PrimaryMessage};
 use super::realtime;
 use super::rtde::{self, ClientPacket, RtdeType, RtdeValue, ServerPacket};
 use super::script::{self, ScriptCommand};
-use super::{ports, ControllerVersion, RobotMode, RobotState, SafetyMode, UrError};
+use super::{ports, ControllerVersion, RobotMode, RobotState, SafetyMode, WireError};
+use std::borrow::Cow;
 use std::io::{ErrorKind, Read, Write};
 use std::net::{SocketAddr, TcpStream, ToSocketAddrs};
 use std::sync::atomic::{AtomicBool, Ordering};
@@ -16,6 +17,57 @@ use std::sync::{Arc, Mutex};
 use std::thread::JoinHandle;
 use std::time::{Duration, Instant};
 use teleop_core::types::Joints;
+
+/// What goes wrong in a session with a controller: the error of [`UrClient`]. A packet the
+/// client could not read is [`SessionError::Wire`], with the parser's [`WireError`] as its
+/// message and its [`source`](std::error::Error::source).
+#[derive(Debug, thiserror::Error)]
+pub enum SessionError {
+    /// A packet from the controller (or a script line for it) that its format does not
+    /// allow.
+    #[error("{0}")]
+    Wire(#[from] WireError),
+    /// The controller refused an RTDE request (the protocol version, or starting the
+    /// stream).
+    #[error("RTDE: controller refused {0}")]
+    RtdeRefused(&'static str),
+    /// The controller answered the RTDE output setup with `NOT_FOUND` for these variables
+    /// (its software is older than the recipe), or with fewer types than names.
+    #[error("RTDE: controller does not know output(s) {0}")]
+    RtdeNotFound(String),
+    /// The controller answered an RTDE handshake request with another kind of packet.
+    #[error("unexpected message type 0 (expected {expected})")]
+    UnexpectedReply {
+        /// The reply the request has.
+        expected: &'static str,
+    },
+    /// RTDE and the secondary interface report different major versions (two
+    /// controllers behind one address, or a proxy).
+    #[error("bad controller version \"RTDE reports {rtde}, secondary interface {secondary}\"")]
+    VersionMismatch {
+        /// The version RTDE reports.
+        rtde: ControllerVersion,
+        /// The version message's version.
+        secondary: ControllerVersion,
+    },
+    /// The controller set up the RTDE recipe with other types than the variables have.
+    #[error("malformed field RTDE recipe types: {0:?}")]
+    RecipeTypes(Vec<RtdeType>),
+    /// A reader (of the state stream or the secondary interface) stopped on this error,
+    /// given as text; the connection is no longer usable.
+    #[error("malformed field connection: {0}")]
+    ReaderStopped(String),
+    /// No state sample arrived within the allowed time (s), or a handshake did not finish
+    /// within its deadline.
+    #[error("robot state stale: no sample for {0:.3} s")]
+    Stale(f64),
+    /// The controller closed the connection.
+    #[error("connection closed by the controller")]
+    Closed,
+    /// A socket error (including a read that timed out).
+    #[error("I/O: {0}")]
+    Io(#[from] std::io::Error),
+}
 
 /// The RTDE output recipe this client asks for.
 pub const RTDE_RECIPE: [&str; 5] = [
@@ -41,7 +93,7 @@ pub struct ClientConfig {
     pub prefer_rtde: bool,
     /// Timeout for connecting and for each handshake reply.
     pub timeout: Duration,
-    /// A state sample older than this is stale (`UrError::Stale`).
+    /// A state sample older than this is stale ([`SessionError::Stale`]).
     pub stale_after: Duration,
 }
 
@@ -91,16 +143,16 @@ pub struct UrClient {
     sockets: Vec<TcpStream>,
 }
 
-fn addr(host: &str, port: u16) -> Result<SocketAddr, UrError> {
+fn addr(host: &str, port: u16) -> Result<SocketAddr, SessionError> {
     (host, port).to_socket_addrs()?.next().ok_or_else(|| {
-        UrError::Io(std::io::Error::new(
+        SessionError::Io(std::io::Error::new(
             ErrorKind::NotFound,
             format!("cannot resolve {host}"),
         ))
     })
 }
 
-fn connect(host: &str, port: u16, timeout: Duration) -> Result<TcpStream, UrError> {
+fn connect(host: &str, port: u16, timeout: Duration) -> Result<TcpStream, SessionError> {
     let s = TcpStream::connect_timeout(&addr(host, port)?, timeout)?;
     s.set_nodelay(true)?;
     s.set_read_timeout(Some(timeout))?;
@@ -128,12 +180,12 @@ impl Framed {
 
     fn next(
         &mut self,
-        split: fn(&[u8]) -> Result<Option<super::Split<'_>>, UrError>,
-    ) -> Result<Vec<u8>, UrError> {
+        split: fn(&[u8]) -> Result<Option<super::Split<'_>>, WireError>,
+    ) -> Result<Vec<u8>, SessionError> {
         loop {
             if let Some((at, seconds)) = self.deadline {
                 if Instant::now() > at {
-                    return Err(UrError::Stale(seconds));
+                    return Err(SessionError::Stale(seconds));
                 }
             }
             if let Some((p, _)) = split(&self.buf)? {
@@ -143,12 +195,12 @@ impl Framed {
             }
             let mut chunk = [0u8; 8192];
             match self.stream.read(&mut chunk) {
-                Ok(0) => return Err(UrError::Closed),
+                Ok(0) => return Err(SessionError::Closed),
                 Ok(n) => self.buf.extend_from_slice(&chunk[..n]),
                 Err(e) if matches!(e.kind(), ErrorKind::WouldBlock | ErrorKind::TimedOut) => {
-                    return Err(UrError::Io(e))
+                    return Err(SessionError::Io(e))
                 }
-                Err(e) => return Err(UrError::Io(e)),
+                Err(e) => return Err(SessionError::Io(e)),
             }
         }
     }
@@ -156,7 +208,7 @@ impl Framed {
 
 impl UrClient {
     /// Connects, reads the version, sets up the state stream.
-    pub fn connect(config: &ClientConfig) -> Result<Self, UrError> {
+    pub fn connect(config: &ClientConfig) -> Result<Self, SessionError> {
         let secondary = connect(&config.host, config.secondary_port, config.timeout)?;
         let mut sec = Framed::new(secondary.try_clone()?);
         let handshake = (
@@ -188,7 +240,7 @@ impl UrClient {
                 while alive.load(Ordering::SeqCst) {
                     match sec
                         .next(primary::split_message)
-                        .and_then(|m| primary::parse(&m, Some(generation)))
+                        .and_then(|m| Ok(primary::parse(&m, Some(generation))?))
                     {
                         Ok(PrimaryMessage::RobotState { mode: Some(m), .. }) => {
                             let mut l = latest.lock().unwrap_or_else(|e| e.into_inner());
@@ -196,7 +248,7 @@ impl UrClient {
                             l.emergency_stopped = m.emergency_stopped;
                         }
                         Ok(_) => {}
-                        Err(UrError::Io(e))
+                        Err(SessionError::Io(e))
                             if matches!(e.kind(), ErrorKind::WouldBlock | ErrorKind::TimedOut) => {}
                         Err(e) => {
                             let mut l = latest.lock().unwrap_or_else(|e| e.into_inner());
@@ -281,19 +333,17 @@ impl UrClient {
     }
 
     /// The latest state, with the safety mode overridden by the secondary interface's stop
-    /// flags. Errors when a reader failed (`Closed`, parse errors) or the sample is stale.
-    pub fn state(&self) -> Result<RobotState, UrError> {
+    /// flags. Errors when a reader failed ([`SessionError::ReaderStopped`]) or the sample is
+    /// stale.
+    pub fn state(&self) -> Result<RobotState, SessionError> {
         let l = self.latest.lock().unwrap_or_else(|e| e.into_inner());
         if let Some(e) = &l.error {
-            return Err(UrError::Malformed {
-                field: "connection",
-                detail: e.clone(),
-            });
+            return Err(SessionError::ReaderStopped(e.clone()));
         }
-        let (mut s, at) = l.stream.ok_or(UrError::Stale(f64::INFINITY))?;
+        let (mut s, at) = l.stream.ok_or(SessionError::Stale(f64::INFINITY))?;
         let age = at.elapsed();
         if age > self.stale_after {
-            return Err(UrError::Stale(age.as_secs_f64()));
+            return Err(SessionError::Stale(age.as_secs_f64()));
         }
         if l.emergency_stopped {
             s.safety_mode = SafetyMode::RobotEmergencyStop;
@@ -321,16 +371,16 @@ impl UrClient {
     }
 
     /// Sends `speedj(qd, a, t)`.
-    pub fn speedj(&mut self, qd: Joints, a: f64, t: f64) -> Result<(), UrError> {
+    pub fn speedj(&mut self, qd: Joints, a: f64, t: f64) -> Result<(), SessionError> {
         self.send(&ScriptCommand::Speedj { qd, a, t: Some(t) })
     }
 
     /// Sends `stopj(a)`.
-    pub fn stopj(&mut self, a: f64) -> Result<(), UrError> {
+    pub fn stopj(&mut self, a: f64) -> Result<(), SessionError> {
         self.send(&ScriptCommand::Stopj { a })
     }
 
-    fn send(&mut self, cmd: &ScriptCommand) -> Result<(), UrError> {
+    fn send(&mut self, cmd: &ScriptCommand) -> Result<(), SessionError> {
         let line = script::format(cmd, self.version)?;
         self.script.write_all(line.as_bytes())?;
         Ok(())
@@ -352,7 +402,7 @@ impl Drop for UrClient {
 fn stream_loop(
     alive: &AtomicBool,
     latest: &Mutex<Latest>,
-    mut next: impl FnMut() -> Result<Option<RobotState>, UrError>,
+    mut next: impl FnMut() -> Result<Option<RobotState>, SessionError>,
 ) {
     while alive.load(Ordering::SeqCst) {
         match next() {
@@ -362,7 +412,7 @@ fn stream_loop(
                 l.packets += 1;
             }
             Ok(None) => {}
-            Err(UrError::Io(e))
+            Err(SessionError::Io(e))
                 if matches!(e.kind(), ErrorKind::WouldBlock | ErrorKind::TimedOut) => {}
             Err(e) => {
                 if alive.load(Ordering::SeqCst) {
@@ -376,7 +426,7 @@ fn stream_loop(
     }
 }
 
-fn rtde_send(f: &mut Framed, p: &ClientPacket) -> Result<ServerPacket, UrError> {
+fn rtde_send(f: &mut Framed, p: &ClientPacket) -> Result<ServerPacket, SessionError> {
     f.stream.write_all(&rtde::encode_client(p)?)?;
     loop {
         let reply = rtde::parse_server(&f.next(rtde::split_packet)?)?;
@@ -388,32 +438,34 @@ fn rtde_send(f: &mut Framed, p: &ClientPacket) -> Result<ServerPacket, UrError> 
     }
 }
 
-fn rtde_handshake(f: &mut Framed, version: ControllerVersion) -> Result<Vec<RtdeType>, UrError> {
+fn rtde_handshake(
+    f: &mut Framed,
+    version: ControllerVersion,
+) -> Result<Vec<RtdeType>, SessionError> {
     match rtde_send(
         f,
         &ClientPacket::RequestProtocolVersion(rtde::PROTOCOL_VERSION),
     )? {
         ServerPacket::ProtocolVersionAccepted(true) => {}
         ServerPacket::ProtocolVersionAccepted(false) => {
-            return Err(UrError::RtdeRefused("protocol version 2"))
+            return Err(SessionError::RtdeRefused("protocol version 2"))
         }
         _ => {
-            return Err(UrError::UnexpectedType {
-                got: 0,
+            return Err(SessionError::UnexpectedReply {
                 expected: "protocol version reply",
             })
         }
     }
     match rtde_send(f, &ClientPacket::GetControllerVersion)? {
         ServerPacket::ControllerVersion(v) if v.major == version.major => {}
-        ServerPacket::ControllerVersion(v) => {
-            return Err(UrError::BadVersion(format!(
-                "RTDE reports {v}, secondary interface {version}"
-            )))
+        ServerPacket::ControllerVersion(rtde) => {
+            return Err(SessionError::VersionMismatch {
+                rtde,
+                secondary: version,
+            })
         }
         _ => {
-            return Err(UrError::UnexpectedType {
-                got: 0,
+            return Err(SessionError::UnexpectedReply {
                 expected: "controller version reply",
             })
         }
@@ -428,8 +480,7 @@ fn rtde_handshake(f: &mut Framed, version: ControllerVersion) -> Result<Vec<Rtde
     )? {
         ServerPacket::OutputSetup { types, .. } => types,
         _ => {
-            return Err(UrError::UnexpectedType {
-                got: 0,
+            return Err(SessionError::UnexpectedReply {
                 expected: "output setup reply",
             })
         }
@@ -446,7 +497,7 @@ fn rtde_handshake(f: &mut Framed, version: ControllerVersion) -> Result<Vec<Rtde
         .map(|(n, _)| n)
         .collect();
     if !missing.is_empty() || types.len() != names.len() {
-        return Err(UrError::RtdeNotFound(format!("{missing:?}")));
+        return Err(SessionError::RtdeNotFound(format!("{missing:?}")));
     }
     let types: Vec<RtdeType> = types
         .iter()
@@ -460,21 +511,18 @@ fn rtde_handshake(f: &mut Framed, version: ControllerVersion) -> Result<Vec<Rtde
         RtdeType::Int32,
     ];
     if types != expected {
-        return Err(UrError::Malformed {
-            field: "RTDE recipe types",
-            detail: format!("{types:?}"),
-        });
+        return Err(SessionError::RecipeTypes(types));
     }
     match rtde_send(f, &ClientPacket::Start)? {
         ServerPacket::Started(true) => Ok(types),
-        _ => Err(UrError::RtdeRefused("start")),
+        _ => Err(SessionError::RtdeRefused("start")),
     }
 }
 
-fn rtde_state(v: &[RtdeValue], generation: super::Generation) -> Result<RobotState, UrError> {
-    let bad = |field| UrError::Malformed {
+fn rtde_state(v: &[RtdeValue], generation: super::Generation) -> Result<RobotState, WireError> {
+    let bad = |field| WireError::Malformed {
         field,
-        detail: "wrong shape".into(),
+        detail: Cow::Borrowed("wrong shape"),
     };
     let joints = |x: &RtdeValue, f: &'static str| match x {
         RtdeValue::Vector(v) if v.len() == 6 && v.iter().all(|x| x.is_finite()) => {
@@ -562,5 +610,52 @@ impl ReconnectingClient {
     /// The connected client, if any (no reconnection attempt).
     pub fn client(&mut self) -> Option<&mut UrClient> {
         self.client.as_mut()
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use std::error::Error as _;
+
+    #[test]
+    fn session_errors_read_as_before_the_split() {
+        let (rtde, secondary) = (ControllerVersion::new(3, 10), ControllerVersion::new(5, 9));
+        assert_eq!(
+            SessionError::VersionMismatch { rtde, secondary }.to_string(),
+            format!(
+                "bad controller version {:?}",
+                format!("RTDE reports {rtde}, secondary interface {secondary}")
+            )
+        );
+        assert_eq!(
+            SessionError::UnexpectedReply {
+                expected: "start reply"
+            }
+            .to_string(),
+            "unexpected message type 0 (expected start reply)"
+        );
+        assert_eq!(
+            SessionError::RecipeTypes(vec![RtdeType::Double]).to_string(),
+            "malformed field RTDE recipe types: [Double]"
+        );
+        assert_eq!(
+            SessionError::ReaderStopped("state stream: x".into()).to_string(),
+            "malformed field connection: state stream: x"
+        );
+    }
+
+    #[test]
+    fn a_wire_error_is_the_message_and_the_source() {
+        let wire = WireError::InvalidLength(-1);
+        let text = wire.to_string();
+        let e = SessionError::from(wire);
+        assert_eq!(e.to_string(), text);
+        let source = e.source().expect("a source");
+        assert!(matches!(
+            source.downcast_ref::<WireError>(),
+            Some(WireError::InvalidLength(-1))
+        ));
+        assert!(SessionError::Closed.source().is_none());
     }
 }

@@ -5,6 +5,11 @@
 //!
 //! Every parser is a pure function on a byte slice that returns a typed error for every
 //! surprise and never panics (property-tested). All multi-byte values are big-endian.
+//!
+//! Two error types keep the layers apart: parsers and encoders return a [`WireError`]
+//! (what is wrong with one packet or line), the client a [`client::SessionError`] (what
+//! went wrong in the conversation: a refusal, a stale stream, a closed socket), which
+//! wraps the wire error of a packet it could not read.
 #![warn(missing_docs)]
 
 pub mod client;
@@ -13,6 +18,8 @@ pub mod realtime;
 pub mod rtde;
 pub mod script;
 mod wire;
+
+pub use wire::WireError;
 
 use teleop_core::types::Joints;
 
@@ -58,12 +65,14 @@ impl ControllerVersion {
     }
 
     /// Parse `"1.8"`, `"3.2"`, `"5.9.1"` …
-    pub fn parse(text: &str) -> Result<Self, UrError> {
+    pub fn parse(text: &str) -> Result<Self, WireError> {
         let mut parts = text.trim().split('.');
-        let mut next = |required: bool| -> Result<u32, UrError> {
+        let mut next = |required: bool| -> Result<u32, WireError> {
             match parts.next() {
-                Some(p) => p.parse().map_err(|_| UrError::BadVersion(text.to_string())),
-                None if required => Err(UrError::BadVersion(text.to_string())),
+                Some(p) => p
+                    .parse()
+                    .map_err(|_| WireError::BadVersion(text.to_string())),
+                None if required => Err(WireError::BadVersion(text.to_string())),
                 None => Ok(0),
             }
         };
@@ -74,18 +83,18 @@ impl ControllerVersion {
             build: next(false)?,
         };
         if parts.next().is_some() {
-            return Err(UrError::BadVersion(text.to_string()));
+            return Err(WireError::BadVersion(text.to_string()));
         }
         Ok(v)
     }
 
     /// The controller generation this version belongs to.
-    pub fn generation(&self) -> Result<Generation, UrError> {
+    pub fn generation(&self) -> Result<Generation, WireError> {
         match self.major {
             1 => Ok(Generation::Cb2),
             3 => Ok(Generation::Cb3),
             5 => Ok(Generation::ESeries),
-            _ => Err(UrError::UnsupportedVersion(*self)),
+            _ => Err(WireError::UnsupportedVersion(*self)),
         }
     }
 
@@ -305,65 +314,45 @@ pub struct RobotState {
     pub safety_mode: SafetyMode,
 }
 
-/// Everything that can go wrong talking to a UR controller.
-#[derive(Debug, thiserror::Error)]
-pub enum UrError {
-    /// The packet is shorter than its header or its declared length.
-    #[error("truncated packet: need {needed} bytes, have {have}")]
-    Truncated {
-        /// Bytes the packet needs.
-        needed: usize,
-        /// Bytes available.
-        have: usize,
-    },
-    /// The declared length does not match what this version sends.
-    #[error("unexpected packet length {got} for controller {version} (expected {expected})")]
-    UnexpectedLength {
-        /// Declared length.
-        got: usize,
-        /// What this version's layout has.
-        expected: String,
-        /// Version the layout was chosen for.
-        version: ControllerVersion,
-    },
-    /// A declared length that is impossible (negative, smaller than a header, huge).
-    #[error("invalid declared length {0}")]
-    InvalidLength(i64),
-    /// A message or package type the parser did not expect here.
-    #[error("unexpected message type {got} (expected {expected})")]
-    UnexpectedType {
-        /// Type received.
-        got: u8,
-        /// What was expected.
-        expected: &'static str,
-    },
-    /// A value that cannot be (a NaN joint angle, invalid UTF-8 in a name …).
-    #[error("malformed field {field}: {detail}")]
-    Malformed {
-        /// The field.
-        field: &'static str,
-        /// What is wrong.
-        detail: String,
-    },
-    /// A version string or number that cannot be read.
-    #[error("bad controller version {0:?}")]
-    BadVersion(String),
-    /// A controller generation this client does not speak.
-    #[error("unsupported controller version {0}")]
-    UnsupportedVersion(ControllerVersion),
-    /// The controller refused an RTDE request.
-    #[error("RTDE: controller refused {0}")]
-    RtdeRefused(&'static str),
-    /// RTDE variables the controller does not know.
-    #[error("RTDE: controller does not know output(s) {0}")]
-    RtdeNotFound(String),
-    /// No state sample arrived within the allowed time.
-    #[error("robot state stale: no sample for {0:.3} s")]
-    Stale(f64),
-    /// The connection is closed.
-    #[error("connection closed by the controller")]
-    Closed,
-    /// Socket error.
-    #[error("I/O: {0}")]
-    Io(#[from] std::io::Error),
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use proptest::prelude::*;
+
+    #[test]
+    fn versions_parse_or_give_a_wire_error() {
+        assert_eq!(
+            ControllerVersion::parse(" 5.9 ").unwrap(),
+            ControllerVersion::new(5, 9)
+        );
+        for bad in ["", "5", "5.x", "5.9.1.2.3", "-1.0", "5..9"] {
+            assert!(
+                matches!(ControllerVersion::parse(bad), Err(WireError::BadVersion(_))),
+                "{bad:?}"
+            );
+        }
+        assert!(matches!(
+            ControllerVersion::new(4, 0).generation(),
+            Err(WireError::UnsupportedVersion(_))
+        ));
+    }
+
+    proptest! {
+        #[test]
+        fn version_parse_never_panics(s in ".{0,40}") {
+            match ControllerVersion::parse(&s) {
+                Ok(v) => prop_assert_eq!(ControllerVersion::parse(&v.to_string()).unwrap(), v),
+                Err(e) => {
+                    let bad = matches!(e, WireError::BadVersion(_));
+                    prop_assert!(bad, "{:?}", e);
+                }
+            }
+        }
+
+        #[test]
+        fn displayed_versions_parse_back(major: u32, minor: u32, bugfix: u32, build: u32) {
+            let v = ControllerVersion { major, minor, bugfix, build };
+            prop_assert_eq!(ControllerVersion::parse(&v.to_string()).unwrap(), v);
+        }
+    }
 }

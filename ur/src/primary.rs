@@ -13,7 +13,7 @@
 //!   joint mode u8 — 251 bytes). Other sub-packages are skipped by their length.
 
 use super::wire::{finite, Reader, Writer};
-use super::{ControllerVersion, Generation, RobotMode, SafetyMode, UrError};
+use super::{ControllerVersion, Generation, RobotMode, SafetyMode, WireError};
 use teleop_core::types::Joints;
 
 /// Largest message accepted.
@@ -104,13 +104,13 @@ pub enum PrimaryMessage {
 }
 
 /// Splits one message off the front of `buf` (see `realtime::split_packet`).
-pub fn split_message(buf: &[u8]) -> Result<Option<super::Split<'_>>, UrError> {
+pub fn split_message(buf: &[u8]) -> Result<Option<super::Split<'_>>, WireError> {
     if buf.len() < 5 {
         return Ok(None);
     }
     let len = i32::from_be_bytes([buf[0], buf[1], buf[2], buf[3]]);
     if len < 5 || len as usize > MAX_MESSAGE {
-        return Err(UrError::InvalidLength(len as i64));
+        return Err(WireError::InvalidLength(len as i64));
     }
     if buf.len() < len as usize {
         return Ok(None);
@@ -120,11 +120,11 @@ pub fn split_message(buf: &[u8]) -> Result<Option<super::Split<'_>>, UrError> {
 
 /// Parses one complete message. `generation` selects the robot-mode numbering; `None`
 /// infers it from the robot mode sub-package's length.
-pub fn parse(msg: &[u8], generation: Option<Generation>) -> Result<PrimaryMessage, UrError> {
+pub fn parse(msg: &[u8], generation: Option<Generation>) -> Result<PrimaryMessage, WireError> {
     let mut r = Reader::new(msg);
     let len = r.i32()?;
     if len < 5 || len as usize != msg.len() {
-        return Err(UrError::InvalidLength(len as i64));
+        return Err(WireError::InvalidLength(len as i64));
     }
     match r.u8()? {
         MSG_ROBOT_STATE => parse_state(&mut r, generation),
@@ -133,25 +133,25 @@ pub fn parse(msg: &[u8], generation: Option<Generation>) -> Result<PrimaryMessag
     }
 }
 
-fn parse_robot_message(r: &mut Reader) -> Result<PrimaryMessage, UrError> {
+fn parse_robot_message(r: &mut Reader) -> Result<PrimaryMessage, WireError> {
     let _timestamp = r.u64()?;
     let _source = r.u8()?;
     let kind = r.u8()?;
     if kind == ROBOT_MESSAGE_VERSION {
         let n = r.u8()? as i8;
         if n < 0 {
-            return Err(UrError::Malformed {
+            return Err(WireError::Malformed {
                 field: "project_name_size",
-                detail: format!("{n}"),
+                detail: format!("{n}").into(),
             });
         }
         let project = String::from_utf8_lossy(r.take(n as usize)?).into_owned();
         let major = r.u8()? as u32;
         let minor = r.u8()? as u32;
         let count = |v: i32, field: &'static str| {
-            u32::try_from(v).map_err(|_| UrError::Malformed {
+            u32::try_from(v).map_err(|_| WireError::Malformed {
                 field,
-                detail: format!("{v}"),
+                detail: format!("{v}").into(),
             })
         };
         let bugfix = count(r.i32()?, "version bugfix")?;
@@ -173,13 +173,16 @@ fn parse_robot_message(r: &mut Reader) -> Result<PrimaryMessage, UrError> {
     })
 }
 
-fn parse_state(r: &mut Reader, generation: Option<Generation>) -> Result<PrimaryMessage, UrError> {
+fn parse_state(
+    r: &mut Reader,
+    generation: Option<Generation>,
+) -> Result<PrimaryMessage, WireError> {
     let mut mode = None;
     let mut joints = None;
     while r.remaining() > 0 {
         let len = r.i32()?;
         if len < 5 || len as usize - 4 > r.remaining() {
-            return Err(UrError::InvalidLength(len as i64));
+            return Err(WireError::InvalidLength(len as i64));
         }
         let body = r.take(len as usize - 4)?;
         let mut s = Reader::new(body);
@@ -270,7 +273,7 @@ pub fn encode_state(
     version: ControllerVersion,
     mode: &RobotModeData,
     joints: &JointData,
-) -> Result<Vec<u8>, UrError> {
+) -> Result<Vec<u8>, WireError> {
     let generation = version.generation()?;
     let mut w = Writer::default();
     w.u8(MSG_ROBOT_STATE);

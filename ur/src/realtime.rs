@@ -18,7 +18,7 @@
 //!   (5.9); later versions append fields, which are ignored.
 
 use super::wire::{finite, Reader, Writer};
-use super::{ControllerVersion, Generation, RobotMode, RobotState, SafetyMode, UrError};
+use super::{ControllerVersion, Generation, RobotMode, RobotState, SafetyMode, WireError};
 use teleop_core::types::Joints;
 
 /// Largest packet accepted (anything longer is a framing error, not a newer layout).
@@ -66,11 +66,11 @@ impl ExpectedLength {
 }
 
 /// The real-time packet length of `version`.
-pub fn expected_length(version: ControllerVersion) -> Result<ExpectedLength, UrError> {
+pub fn expected_length(version: ControllerVersion) -> Result<ExpectedLength, WireError> {
     use ExpectedLength::*;
     Ok(match (version.generation()?, version.minor) {
         (Generation::Cb2, m) if m >= 8 => Exact(812),
-        (Generation::Cb2, _) => return Err(UrError::UnsupportedVersion(version)),
+        (Generation::Cb2, _) => return Err(WireError::UnsupportedVersion(version)),
         (Generation::Cb3, 0..=1) => Exact(1044),
         (Generation::Cb3, 2..=4) => Exact(1060),
         (Generation::Cb3, _) => AtLeast(1108),
@@ -94,13 +94,13 @@ pub struct RealtimeSample {
 
 /// Splits one packet off the front of `buf`: `Ok(Some((packet, rest)))`, `Ok(None)` if
 /// more bytes are needed, or an error when the declared length is impossible.
-pub fn split_packet(buf: &[u8]) -> Result<Option<super::Split<'_>>, UrError> {
+pub fn split_packet(buf: &[u8]) -> Result<Option<super::Split<'_>>, WireError> {
     if buf.len() < 4 {
         return Ok(None);
     }
     let len = i32::from_be_bytes([buf[0], buf[1], buf[2], buf[3]]);
     if len < 4 || len as usize > MAX_PACKET {
-        return Err(UrError::InvalidLength(len as i64));
+        return Err(WireError::InvalidLength(len as i64));
     }
     let len = len as usize;
     if buf.len() < len {
@@ -110,23 +110,23 @@ pub fn split_packet(buf: &[u8]) -> Result<Option<super::Split<'_>>, UrError> {
 }
 
 /// Parses one complete real-time packet (length field included) sent by `version`.
-pub fn parse(packet: &[u8], version: ControllerVersion) -> Result<RealtimeSample, UrError> {
+pub fn parse(packet: &[u8], version: ControllerVersion) -> Result<RealtimeSample, WireError> {
     let expected = expected_length(version)?;
     let mut r = Reader::new(packet);
     let declared = r.i32()?;
     if declared < 4 || declared as usize > MAX_PACKET {
-        return Err(UrError::InvalidLength(declared as i64));
+        return Err(WireError::InvalidLength(declared as i64));
     }
     let declared = declared as usize;
     if declared != packet.len() {
-        return Err(UrError::Truncated {
+        return Err(WireError::Truncated {
             needed: declared,
             have: packet.len(),
         });
     }
     // Every packet is its length field and whole doubles.
     if !expected.accepts(declared) || (declared - 4) % 8 != 0 {
-        return Err(UrError::UnexpectedLength {
+        return Err(WireError::UnexpectedLength {
             got: declared,
             expected: format!("{expected:?}"),
             version,
@@ -148,9 +148,9 @@ pub fn parse(packet: &[u8], version: ControllerVersion) -> Result<RealtimeSample
     finite(&qd_target, "qd_target")?;
     let time = d[idx::TIME];
     if !time.is_finite() {
-        return Err(UrError::Malformed {
+        return Err(WireError::Malformed {
             field: "time",
-            detail: format!("{time}"),
+            detail: format!("{time}").into(),
         });
     }
     let mode_code = code(d[idx::ROBOT_MODE], "robot_mode")?;
@@ -163,9 +163,9 @@ pub fn parse(packet: &[u8], version: ControllerVersion) -> Result<RealtimeSample
         ),
     };
     if !(0.0..=1.0).contains(&speed_scaling) {
-        return Err(UrError::Malformed {
+        return Err(WireError::Malformed {
             field: "speed_scaling",
-            detail: format!("{speed_scaling} is not a fraction"),
+            detail: format!("{speed_scaling} is not a fraction").into(),
         });
     }
     Ok(RealtimeSample {
@@ -192,13 +192,13 @@ pub(crate) fn cb2_safety(mode: RobotMode) -> SafetyMode {
     }
 }
 
-fn code(v: f64, field: &'static str) -> Result<i32, UrError> {
+fn code(v: f64, field: &'static str) -> Result<i32, WireError> {
     if v.is_finite() && v.fract() == 0.0 && v.abs() < 1e6 {
         Ok(v as i32)
     } else {
-        Err(UrError::Malformed {
+        Err(WireError::Malformed {
             field,
-            detail: format!("{v} is not a mode number"),
+            detail: format!("{v} is not a mode number").into(),
         })
     }
 }
@@ -210,7 +210,7 @@ pub fn encode(
     sample: &RealtimeSample,
     program_running: bool,
     version: ControllerVersion,
-) -> Result<Vec<u8>, UrError> {
+) -> Result<Vec<u8>, WireError> {
     let len = expected_length(version)?.nominal();
     let generation = version.generation()?;
     let n = (len - 4) / 8;
@@ -309,7 +309,7 @@ mod tests {
         let bytes = encode(&sample(), false, ControllerVersion::new(3, 2)).unwrap();
         assert!(matches!(
             parse(&bytes, ControllerVersion::new(1, 8)),
-            Err(UrError::UnexpectedLength { got: 1060, .. })
+            Err(WireError::UnexpectedLength { got: 1060, .. })
         ));
         // A newer e-Series packet with appended fields is accepted.
         let mut longer = encode(&sample(), false, ControllerVersion::new(5, 9)).unwrap();

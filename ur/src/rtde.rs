@@ -9,7 +9,7 @@
 //! in the two directions, so there is one parser per direction.
 
 use super::wire::{Reader, Writer};
-use super::{ControllerVersion, UrError};
+use super::{ControllerVersion, WireError};
 
 /// Header length (u16 size + u8 type).
 pub const HEADER: usize = 3;
@@ -293,13 +293,13 @@ pub enum ClientPacket {
 }
 
 /// Splits one packet off `buf` (header included) or `Ok(None)` if incomplete.
-pub fn split_packet(buf: &[u8]) -> Result<Option<super::Split<'_>>, UrError> {
+pub fn split_packet(buf: &[u8]) -> Result<Option<super::Split<'_>>, WireError> {
     if buf.len() < HEADER {
         return Ok(None);
     }
     let size = u16::from_be_bytes([buf[0], buf[1]]) as usize;
     if size < HEADER {
-        return Err(UrError::InvalidLength(size as i64));
+        return Err(WireError::InvalidLength(size as i64));
     }
     if buf.len() < size {
         return Ok(None);
@@ -307,20 +307,20 @@ pub fn split_packet(buf: &[u8]) -> Result<Option<super::Split<'_>>, UrError> {
     Ok(Some(buf.split_at(size)))
 }
 
-fn open(packet: &[u8]) -> Result<(u8, Reader<'_>), UrError> {
+fn open(packet: &[u8]) -> Result<(u8, Reader<'_>), WireError> {
     let mut r = Reader::new(packet);
     let size = r.u16()? as usize;
     if size != packet.len() || size < HEADER {
-        return Err(UrError::InvalidLength(size as i64));
+        return Err(WireError::InvalidLength(size as i64));
     }
     let t = r.u8()?;
     Ok((t, r))
 }
 
-fn csv(bytes: &[u8], field: &'static str) -> Result<Vec<String>, UrError> {
-    let s = std::str::from_utf8(bytes).map_err(|e| UrError::Malformed {
+fn csv(bytes: &[u8], field: &'static str) -> Result<Vec<String>, WireError> {
+    let s = std::str::from_utf8(bytes).map_err(|e| WireError::Malformed {
         field,
-        detail: e.to_string(),
+        detail: e.to_string().into(),
     })?;
     Ok(s.split(',')
         .map(|v| v.trim().to_string())
@@ -330,7 +330,7 @@ fn csv(bytes: &[u8], field: &'static str) -> Result<Vec<String>, UrError> {
 
 /// Parses a packet from the controller. `setup_was_outputs` disambiguates nothing here
 /// (types differ), but data packages are returned raw.
-pub fn parse_server(packet: &[u8]) -> Result<ServerPacket, UrError> {
+pub fn parse_server(packet: &[u8]) -> Result<ServerPacket, WireError> {
     let (t, mut r) = open(packet)?;
     Ok(match t {
         kind::REQUEST_PROTOCOL_VERSION => ServerPacket::ProtocolVersionAccepted(r.u8()? != 0),
@@ -366,7 +366,7 @@ pub fn parse_server(packet: &[u8]) -> Result<ServerPacket, UrError> {
             }
         }
         other => {
-            return Err(UrError::UnexpectedType {
+            return Err(WireError::UnexpectedType {
                 got: other,
                 expected: "an RTDE server packet",
             })
@@ -377,7 +377,7 @@ pub fn parse_server(packet: &[u8]) -> Result<ServerPacket, UrError> {
 /// Parses a packet from a client (the emulator's side). `protocol` is the version agreed
 /// so far (1 until a request for 2 was accepted): it decides whether an output setup
 /// starts with a frequency.
-pub fn parse_client(packet: &[u8], protocol: u16) -> Result<ClientPacket, UrError> {
+pub fn parse_client(packet: &[u8], protocol: u16) -> Result<ClientPacket, WireError> {
     let (t, mut r) = open(packet)?;
     Ok(match t {
         kind::REQUEST_PROTOCOL_VERSION => ClientPacket::RequestProtocolVersion(r.u16()?),
@@ -386,9 +386,9 @@ pub fn parse_client(packet: &[u8], protocol: u16) -> Result<ClientPacket, UrErro
             let frequency = if protocol >= 2 { Some(r.f64()?) } else { None };
             if let Some(f) = frequency {
                 if !f.is_finite() {
-                    return Err(UrError::Malformed {
+                    return Err(WireError::Malformed {
                         field: "output frequency",
-                        detail: format!("{f}"),
+                        detail: format!("{f}").into(),
                     });
                 }
             }
@@ -408,7 +408,7 @@ pub fn parse_client(packet: &[u8], protocol: u16) -> Result<ClientPacket, UrErro
         },
         kind::TEXT_MESSAGE => ClientPacket::Text(r.rest().to_vec()),
         other => {
-            return Err(UrError::UnexpectedType {
+            return Err(WireError::UnexpectedType {
                 got: other,
                 expected: "an RTDE client packet",
             })
@@ -416,10 +416,10 @@ pub fn parse_client(packet: &[u8], protocol: u16) -> Result<ClientPacket, UrErro
     })
 }
 
-fn frame(t: u8, payload: &[u8]) -> Result<Vec<u8>, UrError> {
+fn frame(t: u8, payload: &[u8]) -> Result<Vec<u8>, WireError> {
     let size = payload.len() + HEADER;
     if size > u16::MAX as usize {
-        return Err(UrError::InvalidLength(size as i64));
+        return Err(WireError::InvalidLength(size as i64));
     }
     let mut w = Writer::default();
     w.u16(size as u16);
@@ -429,7 +429,7 @@ fn frame(t: u8, payload: &[u8]) -> Result<Vec<u8>, UrError> {
 }
 
 /// Encodes a client packet (protocol 2).
-pub fn encode_client(p: &ClientPacket) -> Result<Vec<u8>, UrError> {
+pub fn encode_client(p: &ClientPacket) -> Result<Vec<u8>, WireError> {
     let mut w = Writer::default();
     let t = match p {
         ClientPacket::RequestProtocolVersion(v) => {
@@ -464,7 +464,7 @@ pub fn encode_client(p: &ClientPacket) -> Result<Vec<u8>, UrError> {
 }
 
 /// Encodes a server packet.
-pub fn encode_server(p: &ServerPacket) -> Result<Vec<u8>, UrError> {
+pub fn encode_server(p: &ServerPacket) -> Result<Vec<u8>, WireError> {
     let mut w = Writer::default();
     let t = match p {
         ServerPacket::ProtocolVersionAccepted(a) => {
@@ -520,7 +520,7 @@ pub fn encode_server(p: &ServerPacket) -> Result<Vec<u8>, UrError> {
 
 /// Decodes the values of a data package whose recipe has `types`. The payload must hold
 /// exactly these values.
-pub fn decode_data(payload: &[u8], types: &[RtdeType]) -> Result<Vec<RtdeValue>, UrError> {
+pub fn decode_data(payload: &[u8], types: &[RtdeType]) -> Result<Vec<RtdeValue>, WireError> {
     let mut r = Reader::new(payload);
     let mut out = Vec::with_capacity(types.len());
     for t in types {
@@ -547,7 +547,7 @@ pub fn decode_data(payload: &[u8], types: &[RtdeType]) -> Result<Vec<RtdeValue>,
         });
     }
     if r.remaining() != 0 {
-        return Err(UrError::UnexpectedLength {
+        return Err(WireError::UnexpectedLength {
             got: payload.len(),
             expected: format!("{} bytes", types.iter().map(|t| t.size()).sum::<usize>()),
             version: ControllerVersion::new(0, 0),

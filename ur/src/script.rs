@@ -10,7 +10,7 @@
 //! it a little above the command period so the arm never stops between commands.
 //! `stopj(a)`: decelerate every joint to rest at `a` (rad/s²).
 
-use super::{ControllerVersion, UrError};
+use super::{ControllerVersion, WireError};
 use teleop_core::types::Joints;
 
 /// A joint-speed streaming command.
@@ -35,8 +35,8 @@ pub enum ScriptCommand {
 /// Formats a command as one URScript line (with trailing newline) for `version`.
 /// Rejects non-finite numbers (they would be a script error on the controller) and a
 /// missing `t` on versions that require it.
-pub fn format(cmd: &ScriptCommand, version: ControllerVersion) -> Result<String, UrError> {
-    let bad = |field: &'static str| UrError::Malformed {
+pub fn format(cmd: &ScriptCommand, version: ControllerVersion) -> Result<String, WireError> {
+    let bad = |field: &'static str| WireError::Malformed {
         field,
         detail: "non-finite or negative value".into(),
     };
@@ -54,9 +54,9 @@ pub fn format(cmd: &ScriptCommand, version: ControllerVersion) -> Result<String,
                     Ok(format!("speedj([{}], {a:.4}, {t:.4})\n", v.join(",")))
                 }
                 Some(_) => Err(bad("speedj t")),
-                None if requires_t_min(version) => Err(UrError::Malformed {
+                None if requires_t_min(version) => Err(WireError::Malformed {
                     field: "speedj t",
-                    detail: format!("controller {version} requires t_min"),
+                    detail: format!("controller {version} requires t_min").into(),
                 }),
                 None => Ok(format!("speedj([{}], {a:.4})\n", v.join(","))),
             }

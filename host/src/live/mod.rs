@@ -28,8 +28,8 @@ use std::sync::atomic::{AtomicBool, Ordering};
 use std::sync::Arc;
 use std::time::{Duration, Instant};
 use teleop_core::types::{Joints, Vec3};
-use teleop_ur::client::ReconnectingClient;
-use teleop_ur::{RobotState, SafetyMode, UrError};
+use teleop_ur::client::{ReconnectingClient, SessionError};
+use teleop_ur::{RobotState, SafetyMode};
 
 /// A hand pose in the robot base frame: position (m) and unit quaternion (w, x, y, z).
 #[derive(Debug, Clone, Copy, PartialEq)]
@@ -213,25 +213,25 @@ pub trait Controller {
 /// The robot side of the loop.
 pub trait RobotLink {
     /// The newest robot state, `Err` if stale or disconnected (the link reconnects).
-    fn state(&mut self) -> Result<RobotState, UrError>;
+    fn state(&mut self) -> Result<RobotState, SessionError>;
     /// Streams `speedj(qd, a, t)`.
-    fn speedj(&mut self, qd: Joints, a: f64, t: f64) -> Result<(), UrError>;
+    fn speedj(&mut self, qd: Joints, a: f64, t: f64) -> Result<(), SessionError>;
     /// Sends `stopj(a)`.
-    fn stopj(&mut self, a: f64) -> Result<(), UrError>;
+    fn stopj(&mut self, a: f64) -> Result<(), SessionError>;
 }
 
 impl RobotLink for ReconnectingClient {
-    fn state(&mut self) -> Result<RobotState, UrError> {
+    fn state(&mut self) -> Result<RobotState, SessionError> {
         match self.poll() {
             Some(c) => c.state(),
-            None => Err(UrError::Closed),
+            None => Err(SessionError::Closed),
         }
     }
-    fn speedj(&mut self, qd: Joints, a: f64, t: f64) -> Result<(), UrError> {
-        self.client().ok_or(UrError::Closed)?.speedj(qd, a, t)
+    fn speedj(&mut self, qd: Joints, a: f64, t: f64) -> Result<(), SessionError> {
+        self.client().ok_or(SessionError::Closed)?.speedj(qd, a, t)
     }
-    fn stopj(&mut self, a: f64) -> Result<(), UrError> {
-        self.client().ok_or(UrError::Closed)?.stopj(a)
+    fn stopj(&mut self, a: f64) -> Result<(), SessionError> {
+        self.client().ok_or(SessionError::Closed)?.stopj(a)
     }
 }
 

@@ -5,8 +5,8 @@ use std::io::{BufRead, BufReader, Write};
 use std::net::TcpStream;
 use std::time::{Duration, Instant};
 use teleop_core::types::Joints;
-use teleop_ur::client::{ClientConfig, ReconnectingClient, Transport, UrClient};
-use teleop_ur::{ControllerVersion, SafetyMode};
+use teleop_ur::client::{ClientConfig, ReconnectingClient, SessionError, Transport, UrClient};
+use teleop_ur::{ControllerVersion, SafetyMode, WireError};
 use teleop_ur_emulator::{Emulator, EmulatorConfig, Faults};
 
 fn emulator(version: (u32, u32)) -> Emulator {
@@ -107,6 +107,27 @@ fn speedj_stream_that_stops_arriving_brings_the_arm_to_rest() {
     // No more commands: t = 0.1 s elapses, then stopj(4): rest after 0.1 + 0.5/4 s.
     std::thread::sleep(Duration::from_millis(400));
     assert!(wait_state(&c).qd.amax() < 1e-9);
+}
+
+/// A `speedj` whose line would not fit the client's buffer is refused before anything is
+/// sent: the next command is a whole line the emulator executes.
+#[test]
+fn a_command_too_long_for_a_script_line_is_refused_before_sending() {
+    let e = emulator((5, 9));
+    let mut c = UrClient::connect(&client_config(&e)).unwrap();
+    wait_state(&c);
+    let err = c.speedj(Joints::repeat(1e300), 4.0, 0.1).unwrap_err();
+    assert!(
+        matches!(
+            err,
+            SessionError::Wire(WireError::LineTooLong { what: "speedj" })
+        ),
+        "{err:?}"
+    );
+    let source = std::error::Error::source(&err).expect("the wire error is the source");
+    assert_eq!(source.to_string(), err.to_string());
+    let s = stream(&mut c, Joints::repeat(0.3), 0.5);
+    assert!((s.qd - Joints::repeat(0.3)).amax() < 1e-3, "qd {:?}", s.qd);
 }
 
 /// A protective stop scheduled at t = 0 fires on the first tick (it never fired: the

@@ -370,7 +370,9 @@ impl UrClient {
             .unwrap_or(false)
     }
 
-    /// Sends `speedj(qd, a, t)`.
+    /// Sends `speedj(qd, a, t)`. Allocates nothing (the line is built on the stack), so a
+    /// real-time loop may call it every sample; a line the controller would refuse, or one
+    /// too long for [`script::MAX_LINE`], is an error and nothing is sent.
     pub fn speedj(&mut self, qd: Joints, a: f64, t: f64) -> Result<(), SessionError> {
         self.send(&ScriptCommand::Speedj { qd, a, t: Some(t) })
     }
@@ -380,8 +382,9 @@ impl UrClient {
         self.send(&ScriptCommand::Stopj { a })
     }
 
+    /// Builds the line on the stack and writes it: no allocation.
     fn send(&mut self, cmd: &ScriptCommand) -> Result<(), SessionError> {
-        let line = script::format(cmd, self.version)?;
+        let line = script::line(cmd, self.version)?;
         self.script.write_all(line.as_bytes())?;
         Ok(())
     }

@@ -11,7 +11,17 @@
 //! `stopj(a)`: decelerate every joint to rest at `a` (rad/s²).
 
 use super::{ControllerVersion, WireError};
+use core::fmt::Write;
+use std::borrow::Cow;
 use teleop_core::types::Joints;
+
+/// Capacity (bytes) of a [`ScriptLine`]: room for a `speedj` whose seven numbers each have
+/// up to 22 digits before the point (below 1e22), far beyond any speed or acceleration an
+/// arm has. A longer line is refused ([`WireError::LineTooLong`]).
+pub const MAX_LINE: usize = 256;
+
+/// One URScript line in a fixed buffer (on the stack, no allocation).
+pub type ScriptLine = heapless::String<MAX_LINE>;
 
 /// A joint-speed streaming command.
 #[derive(Debug, Clone, Copy, PartialEq)]
@@ -32,13 +42,19 @@ pub enum ScriptCommand {
     },
 }
 
-/// Formats a command as one URScript line (with trailing newline) for `version`.
-/// Rejects non-finite numbers (they would be a script error on the controller) and a
-/// missing `t` on versions that require it.
-pub fn format(cmd: &ScriptCommand, version: ControllerVersion) -> Result<String, WireError> {
+/// Writes a command as one URScript line (with trailing newline) for `version` into
+/// `out`, without allocating. Rejects non-finite numbers (they would be a script error on
+/// the controller) and a missing `t` on versions that require it before writing anything;
+/// a writer that fails (a fixed buffer that is full) gives [`WireError::LineTooLong`], and
+/// `out` may then hold part of the line, which must not be sent.
+pub fn write(
+    cmd: &ScriptCommand,
+    version: ControllerVersion,
+    out: &mut impl Write,
+) -> Result<(), WireError> {
     let bad = |field: &'static str| WireError::Malformed {
         field,
-        detail: "non-finite or negative value".into(),
+        detail: Cow::Borrowed("non-finite or negative value"),
     };
     match cmd {
         ScriptCommand::Speedj { qd, a, t } => {
@@ -48,26 +64,52 @@ pub fn format(cmd: &ScriptCommand, version: ControllerVersion) -> Result<String,
             if !(a.is_finite() && *a > 0.0) {
                 return Err(bad("speedj a"));
             }
-            let v: Vec<String> = qd.iter().map(|x| format!("{x:.6}")).collect();
-            match t {
-                Some(t) if t.is_finite() && *t > 0.0 => {
-                    Ok(format!("speedj([{}], {a:.4}, {t:.4})\n", v.join(",")))
+            let t = match t {
+                Some(t) if t.is_finite() && *t > 0.0 => Some(t),
+                Some(_) => return Err(bad("speedj t")),
+                None if requires_t_min(version) => {
+                    return Err(WireError::Malformed {
+                        field: "speedj t",
+                        detail: format!("controller {version} requires t_min").into(),
+                    })
                 }
-                Some(_) => Err(bad("speedj t")),
-                None if requires_t_min(version) => Err(WireError::Malformed {
-                    field: "speedj t",
-                    detail: format!("controller {version} requires t_min").into(),
-                }),
-                None => Ok(format!("speedj([{}], {a:.4})\n", v.join(","))),
+                None => None,
+            };
+            let too_long = |_| WireError::LineTooLong { what: "speedj" };
+            out.write_str("speedj([").map_err(too_long)?;
+            for (i, x) in qd.iter().enumerate() {
+                if i > 0 {
+                    out.write_char(',').map_err(too_long)?;
+                }
+                write!(out, "{x:.6}").map_err(too_long)?;
             }
+            match t {
+                Some(t) => writeln!(out, "], {a:.4}, {t:.4})"),
+                None => writeln!(out, "], {a:.4})"),
+            }
+            .map_err(too_long)
         }
         ScriptCommand::Stopj { a } => {
             if !(a.is_finite() && *a > 0.0) {
                 return Err(bad("stopj a"));
             }
-            Ok(format!("stopj({a:.4})\n"))
+            writeln!(out, "stopj({a:.4})").map_err(|_| WireError::LineTooLong { what: "stopj" })
         }
     }
+}
+
+/// The line [`write()`] writes, in a [`ScriptLine`] on the stack: sending a command
+/// allocates nothing. A line longer than [`MAX_LINE`] is [`WireError::LineTooLong`].
+pub fn line(cmd: &ScriptCommand, version: ControllerVersion) -> Result<ScriptLine, WireError> {
+    let mut out = ScriptLine::new();
+    write(cmd, version, &mut out)?;
+    Ok(out)
+}
+
+/// The line [`line()`] builds, as a `String` (allocates; for tests and tools, not for a
+/// real-time loop). Refuses what [`line()`] refuses, a line longer than [`MAX_LINE`] too.
+pub fn format(cmd: &ScriptCommand, version: ControllerVersion) -> Result<String, WireError> {
+    line(cmd, version).map(|l| l.as_str().to_owned())
 }
 
 /// Whether `speedj`'s third argument is the required `t_min` (CB2 and CB3 up to 3.2).
@@ -235,6 +277,148 @@ mod tests {
         assert!(parse_line("hello world", v).is_err());
         assert_eq!(parse_line("   ", v), Ok(None));
         assert!(format(&ScriptCommand::Stopj { a: f64::NAN }, v).is_err());
+    }
+
+    /// The encoder as it was before [`write()`]: a `Vec<String>` joined into a `format!`.
+    fn old_format(cmd: &ScriptCommand, version: ControllerVersion) -> Option<String> {
+        match cmd {
+            ScriptCommand::Speedj { qd, a, t } => {
+                if !qd.iter().all(|v| v.is_finite()) {
+                    return None;
+                }
+                if !(a.is_finite() && *a > 0.0) {
+                    return None;
+                }
+                let v: Vec<String> = qd.iter().map(|x| format!("{x:.6}")).collect();
+                match t {
+                    Some(t) if t.is_finite() && *t > 0.0 => {
+                        Some(format!("speedj([{}], {a:.4}, {t:.4})\n", v.join(",")))
+                    }
+                    Some(_) => None,
+                    None if requires_t_min(version) => None,
+                    None => Some(format!("speedj([{}], {a:.4})\n", v.join(","))),
+                }
+            }
+            ScriptCommand::Stopj { a } => {
+                (a.is_finite() && *a > 0.0).then(|| format!("stopj({a:.4})\n"))
+            }
+        }
+    }
+
+    #[test]
+    fn a_huge_finite_value_is_refused_not_truncated_or_panicking() {
+        let v = ControllerVersion::new(5, 9);
+        for i in 0..6 {
+            let mut qd = Joints::zeros();
+            qd[i] = if i % 2 == 0 { 1e300 } else { -1e300 };
+            let cmd = ScriptCommand::Speedj {
+                qd,
+                a: 1.0,
+                t: Some(0.1),
+            };
+            assert!(matches!(
+                line(&cmd, v),
+                Err(WireError::LineTooLong { what: "speedj" })
+            ));
+            assert!(format(&cmd, v).is_err());
+        }
+        for cmd in [
+            ScriptCommand::Speedj {
+                qd: Joints::zeros(),
+                a: 1e300,
+                t: None,
+            },
+            ScriptCommand::Speedj {
+                qd: Joints::zeros(),
+                a: 1.0,
+                t: Some(f64::MAX),
+            },
+        ] {
+            assert!(matches!(
+                line(&cmd, v),
+                Err(WireError::LineTooLong { what: "speedj" })
+            ));
+        }
+        assert!(matches!(
+            line(&ScriptCommand::Stopj { a: 1e300 }, v),
+            Err(WireError::LineTooLong { what: "stopj" })
+        ));
+        // A writer without a limit takes it, as the old encoder did.
+        let mut s = String::new();
+        write(&ScriptCommand::Stopj { a: 1e300 }, v, &mut s).unwrap();
+        assert_eq!(Some(s), old_format(&ScriptCommand::Stopj { a: 1e300 }, v));
+        // The longest speeds an arm could be sent fit with room to spare.
+        let cmd = ScriptCommand::Speedj {
+            qd: Joints::repeat(-1e9),
+            a: 1e9,
+            t: Some(1e9),
+        };
+        assert_eq!(
+            line(&cmd, v).unwrap().as_str(),
+            old_format(&cmd, v).unwrap()
+        );
+    }
+
+    fn number() -> impl Strategy<Value = f64> {
+        prop_oneof![
+            4 => -10.0..10.0f64,
+            2 => -1e7..1e7f64,
+            1 => -1e-6..1e-6f64,
+            2 => any::<f64>(),
+            1 => Just(0.0),
+            1 => Just(-0.0),
+            1 => Just(f64::NAN),
+            1 => Just(f64::INFINITY),
+            1 => Just(1e300),
+            1 => Just(5e-7),
+            1 => Just(0.00005),
+        ]
+    }
+
+    fn command() -> impl Strategy<Value = ScriptCommand> {
+        prop_oneof![
+            3 => (
+                proptest::array::uniform6(number()),
+                number(),
+                proptest::option::of(number())
+            )
+                .prop_map(|(qd, a, t)| ScriptCommand::Speedj {
+                    qd: Joints::from_row_slice(&qd),
+                    a,
+                    t,
+                }),
+            1 => number().prop_map(|a| ScriptCommand::Stopj { a }),
+        ]
+    }
+
+    proptest! {
+        #![proptest_config(ProptestConfig::with_cases(4096))]
+
+        #[test]
+        fn sends_the_bytes_the_old_encoder_sent(cmd in command(), which in 0usize..5) {
+            let v = [(1, 8), (3, 2), (3, 3), (5, 4), (5, 9)][which];
+            let v = ControllerVersion::new(v.0, v.1);
+            let new = line(&cmd, v);
+            match old_format(&cmd, v) {
+                Some(old) if old.len() <= MAX_LINE => {
+                    let new = new.unwrap();
+                    prop_assert_eq!(new.as_str(), old.as_str());
+                    prop_assert_eq!(format(&cmd, v).unwrap(), old);
+                }
+                Some(_) => {
+                    let too_long = matches!(new, Err(WireError::LineTooLong { .. }));
+                    prop_assert!(too_long, "{:?}", new);
+                }
+                None => {
+                    let malformed = matches!(new, Err(WireError::Malformed { .. }));
+                    prop_assert!(malformed, "{:?}", new);
+                }
+            }
+            // Into an unbounded writer, every line the old encoder made.
+            let mut s = String::new();
+            let unbounded = write(&cmd, v, &mut s).ok().map(|()| s);
+            prop_assert_eq!(unbounded, old_format(&cmd, v));
+        }
     }
 
     proptest! {

@@ -55,6 +55,13 @@ pub enum WireError {
         /// What is wrong.
         detail: Cow<'static, str>,
     },
+    /// A URScript line does not fit the buffer it is written into (a finite but huge
+    /// argument, such as a speed of 1e300 rad/s printed in full).
+    #[error("{what} line does not fit its buffer")]
+    LineTooLong {
+        /// The command.
+        what: &'static str,
+    },
     /// A version string that is not `major.minor[.bugfix[.build]]` in decimal numbers.
     #[error("bad controller version {0:?}")]
     BadVersion(String),

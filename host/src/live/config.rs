@@ -315,7 +315,8 @@ pub enum LiveConfigError {
 impl LiveConfig {
     /// Parses and validates TOML text; absent keys take the defaults.
     pub fn from_toml(text: &str) -> Result<Self, LiveConfigError> {
-        let c: LiveConfig = toml::from_str(text).map_err(|e| LiveConfigError::Parse(e.to_string()))?;
+        let c: LiveConfig =
+            toml::from_str(text).map_err(|e| LiveConfigError::Parse(e.to_string()))?;
         c.validate()?;
         Ok(c)
     }

@@ -11,7 +11,8 @@ use teleop_core::forecast::Pose;
 use teleop_core::kinematics::Quat;
 use teleop_core::mpc::MAX_HORIZON;
 use teleop_core::types::{Joints, Vec3};
-use teleop_ur::{RobotState, SafetyMode, UrError};
+use teleop_ur::client::SessionError;
+use teleop_ur::{RobotState, SafetyMode};
 
 /// What the loop is doing.
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
@@ -226,7 +227,7 @@ impl<C: Controller, P: PoseSource, F: Forecaster, R: RobotLink> LiveLoop<C, P, F
 
     /// The robot's state, or `None` when there is none: not connected yet (nothing was
     /// lost), or lost (stop, and wait for the reconnection and a re-arm).
-    fn connected(&mut self, state: Result<RobotState, UrError>) -> Option<RobotState> {
+    fn connected(&mut self, state: Result<RobotState, SessionError>) -> Option<RobotState> {
         match state {
             Ok(s) => {
                 self.had_state = true;

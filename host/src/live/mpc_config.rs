@@ -2,7 +2,7 @@
 //! core's [`MpcConfig`] (obstacles, test points, weights, limits, Ts, N, solver settings)
 //! and validates it with the core's own checks.
 
-use super::config::{LiveConfigError, LiveConfig, TestPoint};
+use super::config::{LiveConfig, LiveConfigError, TestPoint};
 use teleop_core::kinematics::DhTable;
 use teleop_core::mpc::config::{MAX_ELLIPSOIDS, MAX_PLANES, MAX_TEST_POINTS};
 use teleop_core::mpc::MpcConfig;
@@ -25,12 +25,13 @@ pub fn mpc_config(c: &LiveConfig) -> Result<MpcConfig, LiveConfigError> {
     debug_assert_eq!((MAX_PLANES, MAX_ELLIPSOIDS, MAX_TEST_POINTS), (4, 2, 4));
     let mut planes = heapless::Vec::new();
     for (i, p) in c.planes.iter().enumerate() {
-        let h =
-            HalfSpace::new(Vec3::from(p.normal), p.offset).map_err(|e| LiveConfigError::Invalid {
+        let h = HalfSpace::new(Vec3::from(p.normal), p.offset).map_err(|e| {
+            LiveConfigError::Invalid {
                 key: format!("planes[{i}] ({})", p.name),
                 value: format!("{:?}, {}", p.normal, p.offset),
                 why: geometry_why(e),
-            })?;
+            }
+        })?;
         planes
             .push(h)
             .map_err(|_| too_many("planes", c.planes.len(), PLANES))?;
@@ -38,26 +39,29 @@ pub fn mpc_config(c: &LiveConfig) -> Result<MpcConfig, LiveConfigError> {
     let mut ellipsoids = heapless::Vec::new();
     for (i, e) in c.ellipsoids.iter().enumerate() {
         let m = Mat3::from_fn(|r, k| e.m[r][k]);
-        let el = Ellipsoid::new(Vec3::from(e.center), m).map_err(|err| LiveConfigError::Invalid {
-            key: format!("ellipsoids[{i}] ({})", e.name),
-            value: format!("{:?}", e.m),
-            why: geometry_why(err),
-        })?;
+        let el =
+            Ellipsoid::new(Vec3::from(e.center), m).map_err(|err| LiveConfigError::Invalid {
+                key: format!("ellipsoids[{i}] ({})", e.name),
+                value: format!("{:?}", e.m),
+                why: geometry_why(err),
+            })?;
         ellipsoids
             .push(el)
             .map_err(|_| too_many("ellipsoids", c.ellipsoids.len(), ELLIPSOIDS))?;
     }
-    let points =
-        |key: &str,
-         list: &[TestPoint]|
-         -> Result<heapless::Vec<test_points::TestPoint, MAX_TEST_POINTS>, LiveConfigError> {
-            let mut out = heapless::Vec::new();
-            for t in list {
-                out.push(test_points::TestPoint::new(t.frame, t.offset, t.radius))
-                    .map_err(|_| too_many(key, list.len(), POINTS))?;
-            }
-            Ok(out)
-        };
+    let points = |key: &str,
+                  list: &[TestPoint]|
+     -> Result<
+        heapless::Vec<test_points::TestPoint, MAX_TEST_POINTS>,
+        LiveConfigError,
+    > {
+        let mut out = heapless::Vec::new();
+        for t in list {
+            out.push(test_points::TestPoint::new(t.frame, t.offset, t.radius))
+                .map_err(|_| too_many(key, list.len(), POINTS))?;
+        }
+        Ok(out)
+    };
     let mut joint_lower = Joints::repeat(f64::NEG_INFINITY);
     let mut joint_upper = Joints::repeat(f64::INFINITY);
     [joint_lower[3], joint_upper[3]] = c.limits.theta4;

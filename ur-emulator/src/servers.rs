@@ -1,7 +1,8 @@
 //! The emulator's TCP servers: one listener per port, a writer loop and a reader thread
 //! per connection.
 
-use super::{Faults, Shared, World};
+use crate::config::Faults;
+use crate::world::{Shared, World};
 use std::collections::VecDeque;
 use std::io::{ErrorKind, Read, Write};
 use std::net::{TcpListener, TcpStream};

@@ -12,110 +12,26 @@
 pub mod emulated;
 mod measurement;
 mod monitor;
+mod options;
 mod pace;
 mod record;
+mod solve;
 mod summary;
 
+pub use options::{SimArm, SimOptions};
 pub use record::{write_log, StepRecord};
 pub use summary::{ConstraintRecord, Summary, TimeStats};
 
-use crate::pacing::Pacing;
-use crate::rt::thread_cpu_time;
 use crate::scenario::{start_joints, Scenario};
 use emulated::EmulatedArm;
 use measurement::Measurement;
 use monitor::ConstraintMonitor;
 use pace::Pacer;
-use std::sync::atomic::{AtomicBool, Ordering};
-use std::sync::Arc;
-use std::time::Instant;
+use solve::timed_step;
 use summary::StepTally;
 use teleop_core::forecast::{HandPredictor, LinearExtrapolation, Pose};
-use teleop_core::mpc::{Mpc, MpcConfig, MpcQpSolver, RobotState, StepReport, MAX_HORIZON};
-use teleop_ur::ControllerVersion;
-use teleop_ur_emulator::plant::{Plant, PlantConfig, SimulatedUr5};
-
-/// What to simulate.
-#[derive(Clone, Debug)]
-pub struct SimOptions {
-    /// Simulated time (s).
-    pub duration: f64,
-    /// The controller's problem.
-    pub mpc: MpcConfig,
-    /// The simulated arm.
-    pub plant: PlantConfig,
-    /// Constraint checks per control interval on the continuously moving plant.
-    pub checks_per_step: usize,
-    /// Where the simulated arm runs.
-    pub arm: SimArm,
-    /// Set (e.g. from Ctrl-C) to end the run after the current step; the results then
-    /// cover the steps done.
-    pub stop: Option<Arc<AtomicBool>>,
-    /// Before every step after the first, rehearse the previous step's computation on its
-    /// state and forecast ([`Mpc::rehearse`], untimed), as `teleop run` does before each
-    /// sample (when the step waits: from the lead before it, while one more fits; back to
-    /// back: once); with the arm in process the plans are the same with or without it.
-    pub rehearse: bool,
-    /// How the steps are spaced in wall time. For timing the arm in process; the emulated
-    /// arm keeps wall time itself.
-    pub pacing: Pacing,
-}
-
-/// Where the simulated UR5 of a simulation runs.
-#[derive(Clone, Copy, Debug, PartialEq, Eq)]
-pub enum SimArm {
-    /// In this process, in simulated time: deterministic and as fast as the CPU allows.
-    InProcess,
-    /// Inside a UR emulator of this controller version on loopback, reached through the UR
-    /// client (URScript `speedj` out, RTDE or real-time state in), in wall time: the live
-    /// code path. The constraint figures are then those of the state the client read.
-    Emulator(ControllerVersion),
-}
-
-impl SimArm {
-    /// Constraint checks per control interval Ts (s) that suit this arm: ten on the
-    /// continuously integrated in-process plant, one per state packet the UR client
-    /// receives from the emulator.
-    pub fn checks_per_step(&self, ts: f64) -> usize {
-        match self {
-            SimArm::InProcess => 10,
-            SimArm::Emulator(version) => (ts * version.stream_hz()).round().max(1.0) as usize,
-        }
-    }
-
-    /// How `summary.json` names the arm: `in-process` or `emulator <version>`.
-    fn label(&self) -> String {
-        match self {
-            SimArm::InProcess => "in-process".into(),
-            SimArm::Emulator(v) => format!("emulator {v}"),
-        }
-    }
-}
-
-impl SimOptions {
-    /// True once [`SimOptions::stop`] is set.
-    fn stop_requested(&self) -> bool {
-        self.stop
-            .as_ref()
-            .is_some_and(|s| s.load(Ordering::Relaxed))
-    }
-}
-
-impl Default for SimOptions {
-    fn default() -> Self {
-        let mpc = MpcConfig::paper();
-        SimOptions {
-            duration: 60.0,
-            checks_per_step: SimArm::InProcess.checks_per_step(mpc.ts),
-            mpc,
-            plant: PlantConfig::default(),
-            arm: SimArm::InProcess,
-            stop: None,
-            rehearse: false,
-            pacing: Pacing::BackToBack,
-        }
-    }
-}
+use teleop_core::mpc::{Mpc, MpcQpSolver, RobotState, MAX_HORIZON};
+use teleop_ur_emulator::plant::{Plant, SimulatedUr5};
 
 /// Control steps whose records are reserved before a run (ten minutes of samples); a
 /// longer run's storage grows as it goes.
@@ -241,34 +157,6 @@ impl HandForecast {
     fn forecast(&self) -> &[Pose] {
         &self.poses[..self.horizon]
     }
-}
-
-/// How long an MPC step took (µs).
-#[derive(Clone, Copy, Debug)]
-struct SolveTime {
-    /// Wall time.
-    wall_us: f64,
-    /// CPU time of the controller thread (the wall time where the platform has no thread
-    /// clock).
-    cpu_us: f64,
-}
-
-/// The MPC step from `state` on `forecast`, and the time it took.
-fn timed_step(
-    mpc: &mut Mpc,
-    state: &RobotState,
-    forecast: &[Pose],
-    on_qp: &mut dyn FnMut(&MpcQpSolver),
-) -> (StepReport, SolveTime) {
-    let cpu_started = thread_cpu_time();
-    let started = Instant::now();
-    let report = mpc.step_observed(state, forecast, on_qp);
-    let wall_us = started.elapsed().as_secs_f64() * 1e6;
-    let cpu_us = match (cpu_started, thread_cpu_time()) {
-        (Some(a), Some(b)) => b.saturating_sub(a).as_secs_f64() * 1e6,
-        _ => wall_us,
-    };
-    (report, SolveTime { wall_us, cpu_us })
 }
 
 /// Advances `plant` over a step of `ts` seconds in `checks` equal parts, `monitor`

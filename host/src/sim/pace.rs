@@ -2,7 +2,7 @@
 //! [`SimOptions::rehearse`], the previous step rehearsed before each one as `teleop run`
 //! rehearses before a sample.
 
-use super::SimOptions;
+use super::options::SimOptions;
 use crate::pacing::{rehearsal_lead, wait_for_sample, Pacing};
 use std::time::{Duration, Instant};
 use teleop_core::forecast::Pose;

@@ -1,7 +1,7 @@
 //! `log.csv`: one record per control step, measured at the step's start.
 
 use super::measurement::Measurement;
-use super::SolveTime;
+use super::solve::SolveTime;
 use crate::log_csv::{header, LogRow};
 use anyhow::Context;
 use serde::Serialize;

@@ -2,7 +2,7 @@
 //! made of as the run goes (solve times, counts, tracking errors).
 
 use super::measurement::Measurement;
-use super::SolveTime;
+use super::solve::SolveTime;
 use serde::Serialize;
 use std::collections::BTreeMap;
 use teleop_core::mpc::{MpcStatus, StepReport};

@@ -1,8 +1,9 @@
 //! A UR controller emulator on loopback: primary/secondary (30001/30002), real-time
 //! (30003), RTDE (30004) and dashboard (29999) servers around a
-//! [`SimulatedUr5`](plant::SimulatedUr5), with faults injected on request (protective stop, dropped connections, latency, lost
-//! packets). It speaks the wire formats of `teleop_ur` for the version it emulates, so
-//! the controller's own client and third-party clients (ur_rtde, urx) read it.
+//! [`SimulatedUr5`](plant::SimulatedUr5), with faults injected on request (protective stop,
+//! dropped connections, latency, lost packets). It speaks the wire formats of `teleop_ur`
+//! for the version it emulates, so the controller's own client and third-party clients
+//! (ur_rtde, urx) read it.
 //!
 //! Threads: one physics thread advances the plant every 2 ms of wall time; one listener
 //! per port; one thread per connection. All share [`World`] behind a mutex.

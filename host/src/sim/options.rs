@@ -25,8 +25,9 @@ pub struct SimOptions {
     pub stop: Option<Arc<AtomicBool>>,
     /// Before every step after the first, rehearse the previous step's computation on its
     /// state and forecast ([`Mpc::rehearse`](teleop_core::mpc::Mpc::rehearse), untimed), as
-    /// `teleop run` does before each sample (when the step waits: from the lead before it, while one more fits; back to
-    /// back: once); with the arm in process the plans are the same with or without it.
+    /// `teleop run` does before each sample (when the step waits: from the lead before it,
+    /// while one more fits; back to back: once); with the arm in process the plans are the
+    /// same with or without it.
     pub rehearse: bool,
     /// How the steps are spaced in wall time. For timing the arm in process; the emulated
     /// arm keeps wall time itself.

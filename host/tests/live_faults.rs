@@ -23,7 +23,7 @@ use teleop_host::live::{
 };
 use teleop_host::scenario::{start_joints, start_pose};
 use teleop_ur::client::{ClientConfig, ReconnectingClient};
-use teleop_ur::{ControllerVersion, RobotState};
+use teleop_ur::{ArmState, ControllerVersion};
 use teleop_ur_emulator::{Emulator, EmulatorConfig};
 
 /// TEST STAND-IN controller: joint targets q_ref + (px, py, pz, 0, 0, 0) of the hand
@@ -33,13 +33,13 @@ struct PStandIn {
 }
 
 impl Controller for PStandIn {
-    fn step(&mut self, s: &RobotState, f: &[Pose]) -> Result<SpeedPlan, ControlError> {
+    fn step(&mut self, s: &ArmState, f: &[Pose]) -> Result<SpeedPlan, ControlError> {
         let h = f
             .first()
             .ok_or_else(|| ControlError::Failed("empty forecast".into()))?;
         let p = h.position;
         let target = self.q_ref + Joints::from_row_slice(&[p[0], p[1], p[2], 0.0, 0.0, 0.0]);
-        let u = ((target - s.q) * 2.0).map(|v| v.clamp(-1.0, 1.0));
+        let u = ((target - s.theta) * 2.0).map(|v| v.clamp(-1.0, 1.0));
         Ok(SpeedPlan { now: u, next: u })
     }
 }
@@ -373,7 +373,7 @@ struct SlowEveryThird {
 }
 
 impl Controller for SlowEveryThird {
-    fn step(&mut self, _s: &RobotState, _f: &[Pose]) -> Result<SpeedPlan, ControlError> {
+    fn step(&mut self, _s: &ArmState, _f: &[Pose]) -> Result<SpeedPlan, ControlError> {
         self.n += 1;
         if self.n % 3 == 0 {
             std::thread::sleep(Duration::from_millis(30));
@@ -465,7 +465,7 @@ struct Recording {
 const REHEARSAL: Duration = Duration::from_micros(300);
 
 impl Controller for Recording {
-    fn step(&mut self, _s: &RobotState, _f: &[Pose]) -> Result<SpeedPlan, ControlError> {
+    fn step(&mut self, _s: &ArmState, _f: &[Pose]) -> Result<SpeedPlan, ControlError> {
         self.events.lock().unwrap().push('S');
         Ok(SpeedPlan {
             now: Joints::zeros(),

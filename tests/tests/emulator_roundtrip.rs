@@ -21,7 +21,7 @@ use teleop_host::live::{
 use teleop_host::scenario::{start_joints, PaperScenario, Scenario};
 use teleop_host::sim::{self, SimOptions};
 use teleop_ur::client::{ClientConfig, ReconnectingClient};
-use teleop_ur::{ControllerVersion, RobotState};
+use teleop_ur::{ArmState, ControllerVersion};
 use teleop_ur_emulator::{Emulator, EmulatorConfig};
 
 /// Wall time of the round trip (s).
@@ -51,7 +51,7 @@ struct Recorded {
 }
 
 impl Controller for Recorded {
-    fn step(&mut self, s: &RobotState, f: &[Pose]) -> Result<SpeedPlan, ControlError> {
+    fn step(&mut self, s: &ArmState, f: &[Pose]) -> Result<SpeedPlan, ControlError> {
         let r = self.inner.step(s, f);
         let mut m = self.max_accel.lock().unwrap();
         if let Some(rep) = self.inner.last_report() {

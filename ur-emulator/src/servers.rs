@@ -208,9 +208,9 @@ fn primary_writer(conn: &Conn, w: &Mutex<TcpStream>, is_primary: bool) -> std::i
                 robot_mode: s.robot_mode,
             };
             let joints = JointData {
-                q_actual: s.q,
+                q_actual: s.theta,
                 q_target: world.plant.q(),
-                qd_actual: s.qd,
+                qd_actual: s.theta_dot,
             };
             let mut msgs =
                 vec![primary::encode_state(version, &mode, &joints).map_err(|_| closed())?];
@@ -437,8 +437,8 @@ fn rtde_value(name: &str, world: &World, generation: Generation) -> RtdeValue {
     let v6 = |j: teleop_core::types::Joints| RtdeValue::Vector(j.iter().copied().collect());
     match name {
         "timestamp" => RtdeValue::Double(s.time),
-        "actual_q" | "target_q" => v6(s.q),
-        "actual_qd" => v6(s.qd),
+        "actual_q" | "target_q" => v6(s.theta),
+        "actual_qd" => v6(s.theta_dot),
         "target_qd" => v6(world.qd_target),
         "target_qdd" | "actual_qdd" => v6(world.plant.qdd()),
         "robot_mode" => RtdeValue::Int(s.robot_mode.code(generation) as i128),

@@ -8,7 +8,7 @@ use std::sync::{Mutex, MutexGuard};
 use std::time::{Duration, Instant};
 use teleop_core::types::Joints;
 use teleop_ur::script::{self, ScriptCommand};
-use teleop_ur::{Generation, RobotMode, RobotState, SafetyMode};
+use teleop_ur::{ArmState, Generation, RobotMode, SafetyMode};
 
 /// A pending script command (applied after the injected latency).
 struct Pending {
@@ -79,11 +79,11 @@ impl World {
     }
 
     /// The state as the controller reports it.
-    pub fn robot_state(&self, generation: Generation) -> RobotState {
-        RobotState {
+    pub fn robot_state(&self, generation: Generation) -> ArmState {
+        ArmState {
             time: self.time,
-            q: self.plant.q(),
-            qd: self.plant.qd(),
+            theta: self.plant.q(),
+            theta_dot: self.plant.qd(),
             robot_mode: self.robot_mode(generation),
             safety_mode: if self.protective_stop {
                 SafetyMode::ProtectiveStop

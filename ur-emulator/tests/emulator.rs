@@ -29,7 +29,7 @@ fn client_config(e: &Emulator) -> ClientConfig {
     }
 }
 
-fn wait_state(c: &UrClient) -> teleop_ur::RobotState {
+fn wait_state(c: &UrClient) -> teleop_ur::ArmState {
     let t0 = Instant::now();
     loop {
         if let Ok(s) = c.state() {
@@ -57,7 +57,7 @@ fn dashboard(e: &Emulator, cmd: &str) -> String {
 }
 
 /// Streams `speedj(qd)` every 20 ms for `secs`, returning the last state.
-fn stream(c: &mut UrClient, qd: Joints, secs: f64) -> teleop_ur::RobotState {
+fn stream(c: &mut UrClient, qd: Joints, secs: f64) -> teleop_ur::ArmState {
     let t0 = Instant::now();
     while t0.elapsed().as_secs_f64() < secs {
         c.speedj(qd, 4.0, 0.1).unwrap();
@@ -79,10 +79,14 @@ fn every_generation_round_trips_state_and_speedj() {
         assert_eq!(c.version(), ControllerVersion::new(v.0, v.1));
         assert_eq!(c.transport(), transport, "{v:?}");
         let s0 = wait_state(&c);
-        assert!((s0.q - EmulatorConfig::default().q0).amax() < 1e-12);
+        assert!((s0.theta - EmulatorConfig::default().q0).amax() < 1e-12);
         assert_eq!(s0.safety_mode, SafetyMode::Normal);
         let s = stream(&mut c, qd, 0.6);
-        assert!((s.qd - qd).amax() < 1e-3, "{v:?}: qd {:?}", s.qd);
+        assert!(
+            (s.theta_dot - qd).amax() < 1e-3,
+            "{v:?}: qd {:?}",
+            s.theta_dot
+        );
         // The client's view is the emulator's own state at the packet's controller time:
         // the arm moves at qd, so its angles now, taken back to that time, are the packet's.
         // (Comparing with the angles now would also time the machine: under load the last
@@ -90,10 +94,10 @@ fn every_generation_round_trips_state_and_speedj() {
         let (truth, now) = e.with_world(|w| (w.plant.q(), w.time));
         let age = now - s.time;
         assert!((0.0..0.5).contains(&age), "{v:?}: packet {age} s old");
-        assert!((s.q - (truth - qd * age)).amax() < 1e-3, "{v:?}");
+        assert!((s.theta - (truth - qd * age)).amax() < 1e-3, "{v:?}");
         c.stopj(4.0).unwrap();
         std::thread::sleep(Duration::from_millis(300));
-        assert!(wait_state(&c).qd.amax() < 1e-9);
+        assert!(wait_state(&c).theta_dot.amax() < 1e-9);
         e.shutdown();
     }
 }
@@ -103,10 +107,10 @@ fn speedj_stream_that_stops_arriving_brings_the_arm_to_rest() {
     let e = emulator((5, 9));
     let mut c = UrClient::connect(&client_config(&e)).unwrap();
     let s = stream(&mut c, Joints::repeat(0.5), 0.5);
-    assert!(s.qd.amin() > 0.49);
+    assert!(s.theta_dot.amin() > 0.49);
     // No more commands: t = 0.1 s elapses, then stopj(4): rest after 0.1 + 0.5/4 s.
     std::thread::sleep(Duration::from_millis(400));
-    assert!(wait_state(&c).qd.amax() < 1e-9);
+    assert!(wait_state(&c).theta_dot.amax() < 1e-9);
 }
 
 /// A `speedj` whose line would not fit the client's buffer is refused before anything is
@@ -127,7 +131,11 @@ fn a_command_too_long_for_a_script_line_is_refused_before_sending() {
     let source = std::error::Error::source(&err).expect("the wire error is the source");
     assert_eq!(source.to_string(), err.to_string());
     let s = stream(&mut c, Joints::repeat(0.3), 0.5);
-    assert!((s.qd - Joints::repeat(0.3)).amax() < 1e-3, "qd {:?}", s.qd);
+    assert!(
+        (s.theta_dot - Joints::repeat(0.3)).amax() < 1e-3,
+        "qd {:?}",
+        s.theta_dot
+    );
 }
 
 /// A protective stop scheduled at t = 0 fires on the first tick (it never fired: the
@@ -158,10 +166,10 @@ fn protective_stop_holds_until_rearmed_from_the_dashboard() {
     std::thread::sleep(Duration::from_millis(300));
     let s = wait_state(&c);
     assert_eq!(s.safety_mode, SafetyMode::ProtectiveStop);
-    assert!(s.qd.amax() < 1e-9);
+    assert!(s.theta_dot.amax() < 1e-9);
     // Commands are refused while stopped.
     let s = stream(&mut c, Joints::repeat(0.3), 0.2);
-    assert!(s.qd.amax() < 1e-9);
+    assert!(s.theta_dot.amax() < 1e-9);
     assert!(e.with_world(|w| w
         .script_errors
         .iter()
@@ -174,7 +182,7 @@ fn protective_stop_holds_until_rearmed_from_the_dashboard() {
     std::thread::sleep(Duration::from_millis(250));
     assert_eq!(wait_state(&c).safety_mode, SafetyMode::Normal);
     let s = stream(&mut c, Joints::repeat(0.3), 0.4);
-    assert!((s.qd - Joints::repeat(0.3)).amax() < 1e-3);
+    assert!((s.theta_dot - Joints::repeat(0.3)).amax() < 1e-3);
 }
 
 #[test]
@@ -208,7 +216,7 @@ fn added_latency_delays_the_response_to_a_command() {
     // The command takes effect 80 ms late and the state reaches us another 80 ms late.
     loop {
         if let Ok(s) = c.state() {
-            if s.qd.amax() > 1e-6 {
+            if s.theta_dot.amax() > 1e-6 {
                 break;
             }
         }

@@ -8,7 +8,7 @@ use super::primary::{self, PrimaryMessage};
 use super::realtime;
 use super::rtde::{self, ClientPacket, RtdeType, RtdeValue, ServerPacket};
 use super::script::{self, ScriptCommand};
-use super::{ports, ControllerVersion, RobotMode, RobotState, SafetyMode, WireError};
+use super::{ports, ArmState, ControllerVersion, RobotMode, SafetyMode, WireError};
 use std::borrow::Cow;
 use std::io::{ErrorKind, Read, Write};
 use std::net::{SocketAddr, TcpStream, ToSocketAddrs};
@@ -123,7 +123,7 @@ pub enum Transport {
 
 #[derive(Default)]
 struct Latest {
-    stream: Option<(RobotState, Instant)>,
+    stream: Option<(ArmState, Instant)>,
     /// State packets received.
     packets: u64,
     protective_stopped: bool,
@@ -242,7 +242,7 @@ impl UrClient {
                         .next(primary::split_message)
                         .and_then(|m| Ok(primary::parse(&m, Some(generation))?))
                     {
-                        Ok(PrimaryMessage::RobotState { mode: Some(m), .. }) => {
+                        Ok(PrimaryMessage::ArmState { mode: Some(m), .. }) => {
                             let mut l = latest.lock().unwrap_or_else(|e| e.into_inner());
                             l.protective_stopped = m.protective_stopped;
                             l.emergency_stopped = m.emergency_stopped;
@@ -335,7 +335,7 @@ impl UrClient {
     /// The latest state, with the safety mode overridden by the secondary interface's stop
     /// flags. Errors when a reader failed ([`SessionError::ReaderStopped`]) or the sample is
     /// stale.
-    pub fn state(&self) -> Result<RobotState, SessionError> {
+    pub fn state(&self) -> Result<ArmState, SessionError> {
         let l = self.latest.lock().unwrap_or_else(|e| e.into_inner());
         if let Some(e) = &l.error {
             return Err(SessionError::ReaderStopped(e.clone()));
@@ -405,7 +405,7 @@ impl Drop for UrClient {
 fn stream_loop(
     alive: &AtomicBool,
     latest: &Mutex<Latest>,
-    mut next: impl FnMut() -> Result<Option<RobotState>, SessionError>,
+    mut next: impl FnMut() -> Result<Option<ArmState>, SessionError>,
 ) {
     while alive.load(Ordering::SeqCst) {
         match next() {
@@ -522,7 +522,7 @@ fn rtde_handshake(
     }
 }
 
-fn rtde_state(v: &[RtdeValue], generation: super::Generation) -> Result<RobotState, WireError> {
+fn rtde_state(v: &[RtdeValue], generation: super::Generation) -> Result<ArmState, WireError> {
     let bad = |field| WireError::Malformed {
         field,
         detail: Cow::Borrowed("wrong shape"),
@@ -538,10 +538,10 @@ fn rtde_state(v: &[RtdeValue], generation: super::Generation) -> Result<RobotSta
         _ => Err(bad(f)),
     };
     match v {
-        [RtdeValue::Double(t), q, qd, rm, sm] if t.is_finite() => Ok(RobotState {
+        [RtdeValue::Double(t), q, qd, rm, sm] if t.is_finite() => Ok(ArmState {
             time: *t,
-            q: joints(q, "actual_q")?,
-            qd: joints(qd, "actual_qd")?,
+            theta: joints(q, "actual_q")?,
+            theta_dot: joints(qd, "actual_qd")?,
             robot_mode: RobotMode::from_code(int(rm, "robot_mode")?, generation),
             safety_mode: SafetyMode::from_code(int(sm, "safety_mode")?),
         }),

@@ -299,15 +299,15 @@ impl SafetyMode {
     }
 }
 
-/// The state of the arm as one stream sample reports it.
+/// The state of the arm as one stream sample of the controller reports it.
 #[derive(Debug, Clone, Copy, PartialEq)]
-pub struct RobotState {
+pub struct ArmState {
     /// Controller time since it started (s).
     pub time: f64,
-    /// Actual joint angles (rad).
-    pub q: Joints,
-    /// Actual joint speeds (rad/s).
-    pub qd: Joints,
+    /// Actual joint angles (rad), the controller's `actual_q`.
+    pub theta: Joints,
+    /// Actual joint speeds (rad/s), the controller's `actual_qd`.
+    pub theta_dot: Joints,
     /// Robot mode.
     pub robot_mode: RobotMode,
     /// Safety mode (on CB2 derived from the robot mode).

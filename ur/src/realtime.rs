@@ -18,7 +18,7 @@
 //!   (5.9); later versions append fields, which are ignored.
 
 use super::wire::{finite, Reader, Writer};
-use super::{ControllerVersion, Generation, RobotMode, RobotState, SafetyMode, WireError};
+use super::{ArmState, ControllerVersion, Generation, RobotMode, SafetyMode, WireError};
 use teleop_core::types::Joints;
 
 /// Largest packet accepted (anything longer is a framing error, not a newer layout).
@@ -83,7 +83,7 @@ pub fn expected_length(version: ControllerVersion) -> Result<ExpectedLength, Wir
 #[derive(Debug, Clone, Copy, PartialEq)]
 pub struct RealtimeSample {
     /// Controller time (s), joint state, modes.
-    pub state: RobotState,
+    pub state: ArmState,
     /// Target joint angles (rad).
     pub q_target: Joints,
     /// Target joint speeds (rad/s).
@@ -169,10 +169,10 @@ pub fn parse(packet: &[u8], version: ControllerVersion) -> Result<RealtimeSample
         });
     }
     Ok(RealtimeSample {
-        state: RobotState {
+        state: ArmState {
             time,
-            q,
-            qd,
+            theta: q,
+            theta_dot: qd,
             robot_mode,
             safety_mode,
         },
@@ -219,8 +219,8 @@ pub fn encode(
     let mut put = |i: usize, j: &Joints| d[i..i + 6].copy_from_slice(j.as_slice());
     put(idx::Q_TARGET, &sample.q_target);
     put(idx::QD_TARGET, &sample.qd_target);
-    put(idx::Q_ACTUAL, &s.q);
-    put(idx::QD_ACTUAL, &s.qd);
+    put(idx::Q_ACTUAL, &s.theta);
+    put(idx::QD_ACTUAL, &s.theta_dot);
     put(idx::JOINT_MODES, &Joints::repeat(253.0));
     d[idx::TIME] = s.time;
     d[idx::ROBOT_MODE] = s.robot_mode.code(generation) as f64;
@@ -258,10 +258,10 @@ mod tests {
 
     fn sample() -> RealtimeSample {
         RealtimeSample {
-            state: RobotState {
+            state: ArmState {
                 time: 12.5,
-                q: Joints::from_row_slice(&[0.1, -1.2, 1.3, -1.6, -1.5, 0.2]),
-                qd: Joints::from_row_slice(&[0.01, 0.02, -0.03, 0.04, 0.05, -0.06]),
+                theta: Joints::from_row_slice(&[0.1, -1.2, 1.3, -1.6, -1.5, 0.2]),
+                theta_dot: Joints::from_row_slice(&[0.01, 0.02, -0.03, 0.04, 0.05, -0.06]),
                 robot_mode: RobotMode::Running,
                 safety_mode: SafetyMode::Normal,
             },

@@ -8,14 +8,14 @@ use std::net::TcpListener;
 use std::time::{Duration, Instant};
 use teleop_core::types::Joints;
 use teleop_ur::client::{ClientConfig, UrClient};
-use teleop_ur::{primary, realtime, rtde, ControllerVersion, RobotMode, RobotState, SafetyMode};
+use teleop_ur::{primary, realtime, rtde, ArmState, ControllerVersion, RobotMode, SafetyMode};
 
 fn sample() -> realtime::RealtimeSample {
     realtime::RealtimeSample {
-        state: RobotState {
+        state: ArmState {
             time: 1.0,
-            q: Joints::repeat(0.1),
-            qd: Joints::zeros(),
+            theta: Joints::repeat(0.1),
+            theta_dot: Joints::zeros(),
             robot_mode: RobotMode::Running,
             safety_mode: SafetyMode::Normal,
         },

@@ -12,7 +12,7 @@ use teleop_core::kinematics::Quat;
 use teleop_core::mpc::MAX_HORIZON;
 use teleop_core::types::{Joints, Vec3};
 use teleop_ur::client::SessionError;
-use teleop_ur::{RobotState, SafetyMode};
+use teleop_ur::{ArmState, SafetyMode};
 
 /// What the loop is doing.
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
@@ -215,19 +215,19 @@ impl<C: Controller, P: PoseSource, F: Forecaster, R: RobotLink> LiveLoop<C, P, F
     }
 
     /// A requested stop: decelerate to rest; false once at rest (or without a state).
-    fn stopping(&mut self, state: Option<RobotState>) -> bool {
+    fn stopping(&mut self, state: Option<ArmState>) -> bool {
         if self.phase != Phase::Stopping {
             self.set_phase(Phase::Stopping, "stop requested: decelerating to rest");
             self.stop_arm();
         }
-        let at_rest = state.map(|s| s.qd.amax() < 1e-3).unwrap_or(true);
+        let at_rest = state.map(|s| s.theta_dot.amax() < 1e-3).unwrap_or(true);
         self.write_row(state.as_ref(), None, None, 0.0, None);
         !at_rest
     }
 
     /// The robot's state, or `None` when there is none: not connected yet (nothing was
     /// lost), or lost (stop, and wait for the reconnection and a re-arm).
-    fn connected(&mut self, state: Result<RobotState, SessionError>) -> Option<RobotState> {
+    fn connected(&mut self, state: Result<ArmState, SessionError>) -> Option<ArmState> {
         match state {
             Ok(s) => {
                 self.had_state = true;
@@ -254,7 +254,7 @@ impl<C: Controller, P: PoseSource, F: Forecaster, R: RobotLink> LiveLoop<C, P, F
 
     /// False while the robot's safety mode forbids motion (a hold until it is normal again
     /// and the operator re-arms); after a hold or a loss, back to waiting for the arm.
-    fn motion_allowed(&mut self, s: &RobotState) -> bool {
+    fn motion_allowed(&mut self, s: &ArmState) -> bool {
         if !s.safety_mode.allows_motion() {
             if self.phase != Phase::SafetyHold {
                 self.stats.safety_holds += 1;
@@ -321,7 +321,7 @@ impl<C: Controller, P: PoseSource, F: Forecaster, R: RobotLink> LiveLoop<C, P, F
     /// The controller on the forecast, under the deadline monitor: the command to send and
     /// the controller's time (s). A late or failed step sends the previous plan's next
     /// input instead.
-    fn control(&mut self, s: &RobotState) -> (Joints, f64) {
+    fn control(&mut self, s: &ArmState) -> (Joints, f64) {
         let ts = self.config.control.ts;
         let t0 = Instant::now();
         let result = self.controller.step(s, &self.forecast[..self.horizon]);
@@ -381,7 +381,7 @@ impl<C: Controller, P: PoseSource, F: Forecaster, R: RobotLink> LiveLoop<C, P, F
 
     fn write_row(
         &mut self,
-        s: Option<&RobotState>,
+        s: Option<&ArmState>,
         hand: Option<&Pose>,
         cmd: Option<&Joints>,
         solve: f64,

@@ -6,7 +6,7 @@
 use super::seams::{ControlError, Controller, Diagnostics, SpeedPlan};
 use teleop_core::forecast::Pose;
 use teleop_core::mpc::{Mpc, MpcConfig, RobotState, StepReport};
-use teleop_ur::RobotState as UrState;
+use teleop_ur::ArmState;
 
 /// The core MPC as a live-loop controller (boxed: the MPC's fixed storage is ~0.5 MB).
 pub struct MpcController {
@@ -49,11 +49,11 @@ impl MpcController {
 }
 
 impl Controller for MpcController {
-    fn step(&mut self, state: &UrState, forecast: &[Pose]) -> Result<SpeedPlan, ControlError> {
+    fn step(&mut self, state: &ArmState, forecast: &[Pose]) -> Result<SpeedPlan, ControlError> {
         let forecast = self.horizon_of(forecast)?;
         let s = RobotState {
-            theta: state.q,
-            theta_dot: state.qd,
+            theta: state.theta,
+            theta_dot: state.theta_dot,
         };
         let report = self.mpc.step(&s, forecast);
         self.last = Some(report);

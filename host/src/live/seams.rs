@@ -7,7 +7,7 @@ use teleop_core::forecast::Pose;
 use teleop_core::mpc::MpcStatus;
 use teleop_core::types::Joints;
 use teleop_ur::client::{ReconnectingClient, SessionError};
-use teleop_ur::RobotState;
+use teleop_ur::ArmState;
 
 /// The tracker side: the newest calibrated hand pose and when it arrived.
 pub trait PoseSource {
@@ -79,7 +79,7 @@ pub struct Diagnostics {
 /// The MPC (or any controller): robot state and hand forecast in, joint speeds out.
 pub trait Controller {
     /// Computes the command for this sample.
-    fn step(&mut self, state: &RobotState, forecast: &[Pose]) -> Result<SpeedPlan, ControlError>;
+    fn step(&mut self, state: &ArmState, forecast: &[Pose]) -> Result<SpeedPlan, ControlError>;
     /// Forgets warm-start data (after a stop, before resuming from the actual state).
     fn reset(&mut self) {}
     /// Runs the last step's computation again, on its state and on `forecast` (the one
@@ -98,7 +98,7 @@ pub trait Controller {
 /// The robot side of the loop.
 pub trait RobotLink {
     /// The newest robot state, `Err` if stale or disconnected (the link reconnects).
-    fn state(&mut self) -> Result<RobotState, SessionError>;
+    fn state(&mut self) -> Result<ArmState, SessionError>;
     /// Streams `speedj(qd, a, t)`.
     fn speedj(&mut self, qd: Joints, a: f64, t: f64) -> Result<(), SessionError>;
     /// Sends `stopj(a)`.
@@ -106,7 +106,7 @@ pub trait RobotLink {
 }
 
 impl RobotLink for ReconnectingClient {
-    fn state(&mut self) -> Result<RobotState, SessionError> {
+    fn state(&mut self) -> Result<ArmState, SessionError> {
         match self.poll() {
             Some(c) => c.state(),
             None => Err(SessionError::Closed),

@@ -15,7 +15,7 @@ use teleop_core::kinematics::{ur_manipulability, Arm};
 use teleop_core::mpc::config::MAX_TEST_POINTS;
 use teleop_core::mpc::MpcConfig;
 use teleop_core::types::Joints;
-use teleop_ur::RobotState;
+use teleop_ur::ArmState;
 
 /// One sample of the log.
 pub struct Row<'a> {
@@ -24,7 +24,7 @@ pub struct Row<'a> {
     /// Phase name.
     pub phase: &'a str,
     /// Robot state, if available.
-    pub state: Option<RobotState>,
+    pub state: Option<ArmState>,
     /// Hand pose used, if any (robot base frame).
     pub hand: Option<Pose>,
     /// Command sent, if any (rad/s).
@@ -124,15 +124,15 @@ impl SessionLog {
         let mut z = heapless::Vec::<f64, MAX_TEST_POINTS>::new();
         let mut delta = heapless::Vec::<f64, MAX_TEST_POINTS>::new();
         if let Some(s) = &r.state {
-            let frames = self.arm.frames(&s.q);
+            let frames = self.arm.frames(&s.theta);
             let mut q = frames.ee_quaternion();
             if let Some(h) = &r.hand {
                 q = align_sign(&q, &h.orientation);
             }
             let p = frames.ee_position();
             row.ee = Some([p[0], p[1], p[2], q[0], q[1], q[2], q[3]]);
-            row.theta = Some(s.q.into());
-            row.theta_dot = Some(s.qd.into());
+            row.theta = Some(s.theta.into());
+            row.theta_dot = Some(s.theta_dot.into());
             // The config holds at most MAX_TEST_POINTS of each: nothing is left out.
             z.extend(c.type1_points.iter().map(|t| t.position(&frames)[2]));
             if let Some(e) = ellipsoid {
@@ -142,10 +142,10 @@ impl SessionLog {
             if let Some((t0, qd0)) = self.previous {
                 let dt = s.time - t0;
                 if dt > 0.0 {
-                    row.plant_accel_max = Some((s.qd - qd0).amax() / dt);
+                    row.plant_accel_max = Some((s.theta_dot - qd0).amax() / dt);
                 }
             }
-            self.previous = Some((s.time, s.qd));
+            self.previous = Some((s.time, s.theta_dot));
         }
         row.type1_z = (!z.is_empty()).then_some(&z[..]);
         row.type2_delta = (!delta.is_empty()).then_some(&delta[..]);
@@ -234,10 +234,10 @@ mod tests {
         let config = MpcConfig::paper();
         let mut log = SessionLog::new(Box::new(buf.clone()), &config);
         let q = crate::scenario::start_joints();
-        let state = RobotState {
+        let state = ArmState {
             time: 1.0,
-            q,
-            qd: Joints::zeros(),
+            theta: q,
+            theta_dot: Joints::zeros(),
             robot_mode: RobotMode::Running,
             safety_mode: SafetyMode::Normal,
         };

@@ -7,7 +7,7 @@ use anyhow::{bail, Context};
 use std::time::{Duration, Instant};
 use teleop_core::types::Joints;
 use teleop_ur::client::{ClientConfig, UrClient};
-use teleop_ur::{ControllerVersion, RobotState};
+use teleop_ur::{ArmState, ControllerVersion};
 use teleop_ur_emulator::plant::{Plant, PlantConfig};
 use teleop_ur_emulator::{Emulator, EmulatorConfig};
 
@@ -18,7 +18,7 @@ use teleop_ur_emulator::{Emulator, EmulatorConfig};
 pub struct EmulatedArm {
     client: UrClient,
     emulator: Emulator,
-    state: RobotState,
+    state: ArmState,
     qdd: Joints,
     next: Instant,
     /// `speedj`'s `t` (s): a command holds this long, then the emulated arm stops.
@@ -86,17 +86,17 @@ impl EmulatedArm {
     }
 
     /// The newest state read through the client.
-    pub fn state(&self) -> &RobotState {
+    pub fn state(&self) -> &ArmState {
         &self.state
     }
 }
 
 impl Plant for EmulatedArm {
     fn q(&self) -> Joints {
-        self.state.q
+        self.state.theta
     }
     fn qd(&self) -> Joints {
-        self.state.qd
+        self.state.theta_dot
     }
     fn qdd(&self) -> Joints {
         self.qdd
@@ -124,7 +124,7 @@ impl Plant for EmulatedArm {
             Ok(s) => {
                 let elapsed = s.time - self.state.time;
                 if elapsed > 0.0 {
-                    self.qdd = (s.qd - self.state.qd) / elapsed;
+                    self.qdd = (s.theta_dot - self.state.theta_dot) / elapsed;
                 }
                 self.state = s;
             }

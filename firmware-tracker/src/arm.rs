@@ -64,6 +64,8 @@ impl core::fmt::Display for ArmError {
     }
 }
 
+impl core::error::Error for ArmError {}
+
 /// Where the arm is, all in the shoulder frame `B`.
 #[derive(Clone, Copy, Debug, PartialEq)]
 pub struct ArmPose {

@@ -48,6 +48,8 @@ impl core::fmt::Display for CalibrationError {
     }
 }
 
+impl core::error::Error for CalibrationError {}
+
 /// The fixed sensor-to-segment rotation `q_SX = q_ES⁻¹ ⊗ q_EX` from the sensor's measured
 /// orientation `q_ES` in a pose where the segment's orientation `q_EX` is known.
 pub fn sensor_to_segment(

@@ -25,6 +25,8 @@ impl core::fmt::Display for InvalidDhTable {
     }
 }
 
+impl core::error::Error for InvalidDhTable {}
+
 impl Arm {
     /// An arm from its DH table; every entry must be finite.
     pub fn new(dh: DhTable) -> Result<Self, InvalidDhTable> {

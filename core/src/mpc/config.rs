@@ -313,5 +313,7 @@ impl core::fmt::Display for ConfigError {
     }
 }
 
+impl core::error::Error for ConfigError {}
+
 /// A hand pose forecast over the horizon: `poses[k − 1]` is the reference at node k.
 pub type Forecast = [Pose; MAX_HORIZON];

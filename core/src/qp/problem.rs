@@ -19,6 +19,27 @@ pub enum DimensionError {
     },
 }
 
+impl core::fmt::Display for DimensionError {
+    fn fmt(&self, f: &mut core::fmt::Formatter<'_>) -> core::fmt::Result {
+        match *self {
+            DimensionError::TooManyVariables { n, capacity } => {
+                write!(
+                    f,
+                    "{n} variables exceed the solver's capacity of {capacity}"
+                )
+            }
+            DimensionError::TooManyRows { m, capacity } => {
+                write!(
+                    f,
+                    "{m} constraint rows exceed the solver's capacity of {capacity}"
+                )
+            }
+        }
+    }
+}
+
+impl core::error::Error for DimensionError {}
+
 /// One dense QP: minimize ½xᵀHx + gᵀx subject to `lb ≤ x ≤ ub` and `lb_a ≤ A x ≤ ub_a`.
 ///
 /// Storage is sized by the capacity (`N` variables, `M` rows); only the leading `n` (and

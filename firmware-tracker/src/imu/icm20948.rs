@@ -150,6 +150,27 @@ impl<E> From<E> for Error<E> {
     }
 }
 
+/// The bus error is part of the message (in its `Debug` form) rather than the error's
+/// `source()`: embedded-hal asks no more of a bus error than `Debug`.
+impl<E: core::fmt::Debug> core::fmt::Display for Error<E> {
+    fn fmt(&self, f: &mut core::fmt::Formatter<'_>) -> core::fmt::Result {
+        match self {
+            Error::I2c(e) => write!(f, "I²C bus error: {e:?}"),
+            Error::WrongDevice(who) => write!(
+                f,
+                "WHO_AM_I reads {who:#04x}, not {WHO_AM_I_VALUE:#04x}: no ICM-20948 at this address"
+            ),
+            Error::WrongMagnetometer(wia2) => write!(
+                f,
+                "the magnetometer's WIA2 reads {wia2:#04x}, not {MAG_WIA2_VALUE:#04x}: no AK09916 behind the bypass"
+            ),
+            Error::BadConfig => f.write_str("IMU configuration out of range (DLPF above 7 or accelerometer divider above 4095)"),
+        }
+    }
+}
+
+impl<E: core::fmt::Debug> core::error::Error for Error<E> {}
+
 /// One reading of all three sensors, in the chip's accelerometer axes.
 #[derive(Debug, Clone, Copy, PartialEq)]
 pub struct ImuSample {

@@ -50,6 +50,18 @@ pub enum CobsError {
     Overflow,
 }
 
+impl core::fmt::Display for CobsError {
+    fn fmt(&self, f: &mut core::fmt::Formatter<'_>) -> core::fmt::Result {
+        f.write_str(match self {
+            CobsError::ZeroByte => "a 0x00 byte inside a COBS run",
+            CobsError::Truncated => "a COBS length code points past the end of the run",
+            CobsError::Overflow => "the decoded COBS packet does not fit the output buffer",
+        })
+    }
+}
+
+impl core::error::Error for CobsError {}
+
 /// Decodes one COBS packet `src` (without delimiters) into `dst`, returning the decoded
 /// length. Total: returns an error, never panics, for any input.
 pub fn decode(src: &[u8], dst: &mut [u8]) -> Result<usize, CobsError> {

@@ -108,6 +108,23 @@ pub enum PacketError {
     Invalid,
 }
 
+impl core::fmt::Display for PacketError {
+    fn fmt(&self, f: &mut core::fmt::Formatter<'_>) -> core::fmt::Result {
+        match *self {
+            PacketError::Length => write!(f, "the packet is not {PACKET_LEN} bytes long"),
+            PacketError::Crc => f.write_str("the packet's CRC does not match its payload"),
+            PacketError::Version(v) => {
+                write!(f, "frame version {v} (this code reads version {VERSION})")
+            }
+            PacketError::Invalid => {
+                f.write_str("unknown status bits or a non-finite number in the frame")
+            }
+        }
+    }
+}
+
+impl core::error::Error for PacketError {}
+
 fn put_f32(buf: &mut [u8], at: usize, v: f32) {
     buf[at..at + 4].copy_from_slice(&v.to_le_bytes());
 }

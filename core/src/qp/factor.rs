@@ -28,6 +28,27 @@ const SPLIT_CORRECTION_BELOW: f64 = 1e-2;
 /// Columns per block of the Cholesky factorization.
 const BLOCK: usize = 8;
 
+/// Why [`Factor::factorize`] refused H: the Cholesky pivot of variable `pivot` (H's
+/// diagonal entry there, less the share of the variables after it) is not finite, or not
+/// positive beyond rounding, so H is not (numerically) positive definite.
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub(crate) struct NotPositiveDefinite {
+    /// The variable whose pivot failed.
+    pub pivot: usize,
+}
+
+impl core::fmt::Display for NotPositiveDefinite {
+    fn fmt(&self, f: &mut core::fmt::Formatter<'_>) -> core::fmt::Result {
+        write!(
+            f,
+            "H is not positive definite: the Cholesky pivot of variable {} is not a positive number",
+            self.pivot
+        )
+    }
+}
+
+impl core::error::Error for NotPositiveDefinite {}
+
 /// The triangular factor U of H, the transformed normals of the active constraints and R.
 #[derive(Clone)]
 pub(crate) struct Factor<const N: usize> {
@@ -162,10 +183,10 @@ fn pivot_column<const N: usize>(
     hjj: f64,
     inv_diag: &mut f64,
     col: &mut [f64; N],
-) -> Result<f64, ()> {
+) -> Result<f64, NotPositiveDefinite> {
     let s = u_row[j];
     if !positive_pivot(s, hjj) {
-        return Err(());
+        return Err(NotPositiveDefinite { pivot: j });
     }
     let ujj = crate::math::sqrt(s);
     let inv = 1.0 / ujj;
@@ -214,12 +235,12 @@ impl<const N: usize> Factor<N> {
 
     /// Factorizes the leading n×n block of the symmetric `h` (its lower triangle) as U Uᵀ
     /// and empties the active set. Fails when H is not (numerically) positive definite or
-    /// not finite.
+    /// not finite, naming the first pivot that failed.
     ///
     /// Trailing variables whose rows and columns of H are zero off the diagonal (the
     /// slacks of a soft-constrained problem, say) are factorized as the diagonal they are,
     /// and the dense work is on the leading block only.
-    pub fn factorize(&mut self, h: &[[f64; N]; N], n: usize) -> Result<(), ()> {
+    pub fn factorize(&mut self, h: &[[f64; N]; N], n: usize) -> Result<(), NotPositiveDefinite> {
         self.n = n;
         self.q = 0;
         for (k, s) in self.slot.iter_mut().enumerate().take(n + 1) {
@@ -229,7 +250,7 @@ impl<const N: usize> Factor<N> {
         self.dense = dense;
         for j in dense..n {
             if !positive_pivot(h[j][j], h[j][j]) {
-                return Err(());
+                return Err(NotPositiveDefinite { pivot: j });
             }
             self.u[j][j] = crate::math::sqrt(h[j][j]);
             self.inv_diag[j] = 1.0 / self.u[j][j];
@@ -663,6 +684,33 @@ mod tests {
         indefinite[0][0] = 1.0;
         indefinite[1][1] = -1.0;
         assert!(Factor::<N>::new().factorize(&indefinite, 2).is_err());
+    }
+
+    /// A refused H names the variable whose pivot failed: in the diagonal tail, and in the
+    /// dense block (factorized from its last variable back).
+    #[test]
+    fn factorize_names_the_failed_pivot() {
+        let mut diagonal = [[0.0; N]; N];
+        diagonal[0][0] = 1.0;
+        diagonal[1][1] = -1.0;
+        let err = Factor::<N>::new().factorize(&diagonal, 2).unwrap_err();
+        assert_eq!(err, NotPositiveDefinite { pivot: 1 });
+        // [[1, 2], [2, 1]] (eigenvalues 3 and −1) then a positive diagonal: variable 1's
+        // pivot is 1, variable 0's 1 − 2²/1 < 0.
+        let mut dense = [[0.0; N]; N];
+        dense[0][0] = 1.0;
+        dense[1][1] = 1.0;
+        dense[0][1] = 2.0;
+        dense[1][0] = 2.0;
+        dense[2][2] = 3.0;
+        let err = Factor::<N>::new().factorize(&dense, 3).unwrap_err();
+        assert_eq!(err, NotPositiveDefinite { pivot: 0 });
+        let mut text = heapless::String::<128>::new();
+        core::fmt::Write::write_fmt(&mut text, format_args!("{err}")).unwrap();
+        assert!(
+            text.contains("not positive definite") && text.contains("variable 0"),
+            "{text}"
+        );
     }
 
     /// Transforms keep their support, splits are orthogonal, R stays the Cholesky factor

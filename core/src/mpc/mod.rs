@@ -103,31 +103,41 @@ pub struct RobotState {
     pub theta_dot: Joints,
 }
 
-/// How a sample's optimization ended.
+/// How a sample's optimization ended, and so what the robot is sent for the next Ts.
+///
+/// With the first four ([`MpcStatus::is_ok`]) the arm follows a fresh plan: the joint
+/// speeds it reaches under the plan's first accelerations. With the others the sample
+/// planned nothing new and the arm goes on along the previous plan, shifted by one sample
+/// (its next input), or stops. `Display` prints [`MpcStatus::as_str`].
 #[derive(Clone, Copy, Debug, PartialEq, Eq)]
 pub enum MpcStatus {
-    /// The SQP step fell below the tolerance.
+    /// The plan settled: the last SQP step changed the planned accelerations by less than
+    /// [`MpcConfig::sqp_tolerance`] (rad/s²).
     Converged,
     /// All SQP steps were taken without meeting the tolerance (the usual real-time case:
-    /// the plan is the last iterate).
+    /// the arm follows the last iterate).
     SqpIterationLimit,
-    /// A QP hit its iteration cap; its best iterate was used.
+    /// A QP hit its iteration cap; its best iterate was used, so the plan may fall short of
+    /// the optimum or of a constraint of that QP.
     QpIterationLimit,
-    /// The sample's QP work budget ([`MpcConfig::qp_budget`]) ran out: the plan is the
+    /// The sample's QP work budget ([`MpcConfig::qp_budget`]) ran out: the arm follows the
     /// last iterate (at least one SQP step was taken).
     WorkBudget,
     /// A QP was reported infeasible (cannot happen with soft constraints unless the data
-    /// is broken); the previous plan was kept.
+    /// is broken): the arm goes on along the previous plan.
     QpInfeasible,
-    /// A QP failed numerically; the previous plan was kept.
+    /// A QP failed numerically: the arm goes on along the previous plan.
     QpNumericalFailure,
-    /// The state or the forecast had a non-finite number; the previous plan was kept.
-    /// With a non-finite state the speed command is zero (a stop).
+    /// The measured joint state or the hand forecast had a non-finite number (or a
+    /// forecast quaternion far from unit length, or too few poses): the arm goes on along
+    /// the previous plan, or, with a non-finite state, is told to stop (a zero speed
+    /// command).
     InvalidInput,
 }
 
 impl MpcStatus {
-    /// Short name for logs.
+    /// Short name for logs: the `status` column of the host's log files, and what
+    /// `Display` prints.
     pub fn as_str(self) -> &'static str {
         match self {
             MpcStatus::Converged => "converged",
@@ -152,10 +162,17 @@ impl MpcStatus {
     }
 }
 
+impl core::fmt::Display for MpcStatus {
+    fn fmt(&self, f: &mut core::fmt::Formatter<'_>) -> core::fmt::Result {
+        f.write_str(self.as_str())
+    }
+}
+
 /// What one sample computed.
 #[derive(Clone, Copy, Debug, PartialEq)]
 pub struct StepReport {
-    /// How the optimization ended.
+    /// How the optimization ended, and so whether `accel` and `speed_command` come from a
+    /// fresh plan (see [`MpcStatus`]).
     pub status: MpcStatus,
     /// Joint accelerations to apply over the next Ts (rad/s²): the plan's first input.
     pub accel: Joints,

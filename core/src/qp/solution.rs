@@ -32,6 +32,13 @@ impl Status {
     }
 }
 
+/// Prints [`Status::as_str`].
+impl core::fmt::Display for Status {
+    fn fmt(&self, f: &mut core::fmt::Formatter<'_>) -> core::fmt::Result {
+        f.write_str(self.as_str())
+    }
+}
+
 /// Infinity norms of the KKT conditions at the returned point, in the problem's own units
 /// (no scaling): with multipliers λ (positive at an active lower bound, negative at an
 /// active upper bound),

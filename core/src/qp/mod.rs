@@ -90,6 +90,7 @@
 #![allow(clippy::needless_range_loop)]
 
 mod factor;
+mod optimality;
 mod problem;
 mod row_support;
 mod row_values;

@@ -5,7 +5,7 @@ use super::problem::{axpy, dot, DimensionError, QpProblem};
 use super::row_support::RowSupport;
 use super::row_values::{DenseRows, RowValues};
 use super::settings::Settings;
-use super::solution::{KktResiduals, Status};
+use super::solution::Status;
 use super::working_set::{ActiveConstraint, WorkingSet};
 
 /// Per-constraint state: not in the working set.
@@ -28,12 +28,12 @@ fn zero_row_violated(lo: f64, hi: f64, settings: &Settings) -> bool {
 /// and the solution. See the [module documentation](super) for the method and an example.
 #[derive(Clone)]
 pub struct QpSolver<const N: usize, const M: usize> {
-    problem: QpProblem<N, M>,
+    pub(super) problem: QpProblem<N, M>,
     factor: Factor<N>,
     /// Euclidean norm of each row of A (0 for an all-zero row, which is never selected).
     row_norm: [f64; M],
     /// Where each row of A can be nonzero.
-    row_support: [RowSupport; M],
+    pub(super) row_support: [RowSupport; M],
     /// The settings the problem in storage was last validated with (row norms and
     /// supports are then current); `None` after any change to the problem.
     validated_with: Option<Settings>,
@@ -62,13 +62,13 @@ pub struct QpSolver<const N: usize, const M: usize> {
     /// Active constraints in factor order, with their multipliers (of the scaled normal).
     active: [ActiveConstraint; N],
     u: [f64; N],
-    x: [f64; N],
+    pub(super) x: [f64; N],
     /// A candidate's part outside the active span, then the primal step direction.
     w: [f64; N],
     /// The dual step direction; also the right-hand sides of the active constraints.
     rdir: [f64; N],
-    lambda_bounds: [f64; N],
-    lambda_rows: [f64; M],
+    pub(super) lambda_bounds: [f64; N],
+    pub(super) lambda_rows: [f64; M],
     working_set: WorkingSet<N>,
     status: Status,
     iterations: u32,
@@ -439,7 +439,11 @@ impl<const N: usize, const M: usize> QpSolver<N, M> {
 
     /// Checks sizes and data; computes the row norms and supports. Done once per problem
     /// (and settings): a certified bound and the solve that follows share it.
-    fn validate<R: RowValues>(&mut self, settings: &Settings, rows: &R) -> Result<(), Status> {
+    pub(super) fn validate<R: RowValues>(
+        &mut self,
+        settings: &Settings,
+        rows: &R,
+    ) -> Result<(), Status> {
         if self.validated_with == Some(*settings) {
             return Ok(());
         }
@@ -634,11 +638,6 @@ impl<const N: usize, const M: usize> QpSolver<N, M> {
         }
     }
 
-    /// Row i of A times v, over the row's support.
-    fn row_times(&self, i: usize, v: &[f64]) -> f64 {
-        self.row_support[i].dot(&self.problem.a[i], v)
-    }
-
     /// b_c of c in the scaled, oriented form n_cᵀx ≥ b_c.
     fn rhs(&self, c: ActiveConstraint) -> f64 {
         let p = &self.problem;
@@ -797,130 +796,6 @@ impl<const N: usize, const M: usize> QpSolver<N, M> {
             }
             self.working_set.push(c);
         }
-    }
-
-    /// A bound on the distance ‖x* − x₀‖₂ from the point `x0` (length n) to the optimum
-    /// x* of the problem in storage, certified by multipliers `lambda_bounds` (n) and
-    /// `lambda_rows` (m) in this solver's sign convention (typically those of a previous,
-    /// similar problem, e.g. the last SQP step's QP) and `modulus`, a lower bound on the
-    /// smallest eigenvalue of H. With r the Lagrangian gradient at x₀ and C = Σ λᵢ cᵢ(x₀) ≥ 0
-    /// the complementarity gap, strong convexity gives ‖x* − x₀‖ ≤ (‖r‖ + √(‖r‖² + 2μC)) / μ.
-    /// `None` when x₀ is infeasible (beyond the primal tolerance), a multiplier sits on a
-    /// side that does not exist, or a slice is short. Costs one H·x₀ and one pass over A's
-    /// nonzeros: far less than a solve, so a caller can skip a solve whose step would be
-    /// negligible.
-    pub fn distance_bound(
-        &mut self,
-        x0: &[f64],
-        lambda_bounds: &[f64],
-        lambda_rows: &[f64],
-        modulus: f64,
-        settings: &Settings,
-    ) -> Option<f64> {
-        let n = self.problem.n();
-        let m = self.problem.m();
-        if x0.len() < n
-            || lambda_bounds.len() < n
-            || lambda_rows.len() < m
-            || modulus.partial_cmp(&0.0) != Some(core::cmp::Ordering::Greater)
-        {
-            return None;
-        }
-        // Row norms and supports of the problem now in storage.
-        self.validate(settings, &DenseRows).ok()?;
-        let p = &self.problem;
-        let tol = settings.primal_tolerance;
-        let mut gap = 0.0;
-        // Distance of a value from a side, with the multiplier on it; None if infeasible.
-        let mut side = |value: f64, lo: f64, hi: f64, lambda: f64| -> Option<()> {
-            if value < lo - tol * (1.0 + libm::fabs(lo))
-                || value > hi + tol * (1.0 + libm::fabs(hi))
-            {
-                return None;
-            }
-            if lambda > 0.0 {
-                if !lo.is_finite() {
-                    return None;
-                }
-                gap += lambda * (value - lo).max(0.0);
-            } else if lambda < 0.0 {
-                if !hi.is_finite() {
-                    return None;
-                }
-                gap += -lambda * (hi - value).max(0.0);
-            }
-            Some(())
-        };
-        let mut r = [0.0f64; N];
-        for j in 0..n {
-            side(x0[j], p.lb[j], p.ub[j], lambda_bounds[j])?;
-            r[j] = dot(&p.h[j][..n], &x0[..n]) + p.g[j] - lambda_bounds[j];
-        }
-        for i in 0..m {
-            let l = lambda_rows[i];
-            side(self.row_times(i, x0), p.lb_a[i], p.ub_a[i], l)?;
-            if l != 0.0 {
-                for range in self.row_support[i].ranges() {
-                    axpy(-l, &p.a[i][range.clone()], &mut r[range]);
-                }
-            }
-        }
-        let r_norm = crate::math::sqrt(dot(&r[..n], &r[..n]));
-        let bound = (r_norm + crate::math::sqrt(r_norm * r_norm + 2.0 * modulus * gap)) / modulus;
-        bound.is_finite().then_some(bound)
-    }
-
-    /// The KKT residuals at the last iterate (O(mn); call it when needed, not per solve).
-    pub fn kkt_residuals(&self) -> KktResiduals {
-        let n = self.problem.n();
-        let m = self.problem.m();
-        let p = &self.problem;
-        let x = &self.x[..n];
-        let mut res = KktResiduals::default();
-        // Stationarity: grad = ½(H + Hᵀ)x + g − λ_x − Aᵀλ_A.
-        let mut grad = [0.0f64; N];
-        for i in 0..n {
-            let mut s = 0.0;
-            for j in 0..n {
-                s += 0.5 * (p.h[i][j] + p.h[j][i]) * x[j];
-            }
-            grad[i] = s + p.g[i] - self.lambda_bounds[i];
-        }
-        for i in 0..m {
-            let l = self.lambda_rows[i];
-            if l != 0.0 {
-                axpy(-l, &p.a[i][..n], &mut grad[..n]);
-            }
-        }
-        res.stationarity = grad[..n].iter().fold(0.0, |a, &b| a.max(libm::fabs(b)));
-        let mut check = |value: f64, lo: f64, hi: f64, lambda: f64| {
-            res.primal = res.primal.max(lo - value).max(value - hi);
-            // λ > 0 acts on the lower side, λ < 0 on the upper side; a multiplier on a
-            // side that does not exist has the wrong sign.
-            if lambda > 0.0 {
-                if lo.is_finite() {
-                    res.complementarity =
-                        res.complementarity.max(libm::fabs(lambda * (value - lo)));
-                } else {
-                    res.dual = res.dual.max(lambda);
-                }
-            } else if lambda < 0.0 {
-                if hi.is_finite() {
-                    res.complementarity =
-                        res.complementarity.max(libm::fabs(lambda * (hi - value)));
-                } else {
-                    res.dual = res.dual.max(-lambda);
-                }
-            }
-        };
-        for j in 0..n {
-            check(x[j], p.lb[j], p.ub[j], self.lambda_bounds[j]);
-        }
-        for i in 0..m {
-            let v = dot(&p.a[i][..n], x);
-            check(v, p.lb_a[i], p.ub_a[i], self.lambda_rows[i]);
-        }
-        res
     }
 }
 

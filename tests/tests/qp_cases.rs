@@ -491,7 +491,7 @@ fn distance_bound_covers_the_distance_to_the_new_optimum() {
                 *g += scale * rng.random_range(-1.0..1.0);
             }
             perturbed.load_into(solver.problem_mut()).unwrap();
-            let Some(bound) =
+            let Ok(bound) =
                 solver.distance_bound(&x0, &lambda_bounds, &lambda_rows, modulus, &settings)
             else {
                 panic!("case {case}: the old optimum is feasible, a bound must exist");
@@ -547,7 +547,7 @@ fn distance_bound_uses_the_multipliers_passed() {
             with_active_rows += usize::from(lambda_rows.iter().any(|l| *l != 0.0));
             let bound = solver
                 .distance_bound(&x0, &lambda_bounds, &lambda_rows, modulus, &settings)
-                .unwrap_or_else(|| panic!("case {case}: the optimum is feasible"));
+                .unwrap_or_else(|_| panic!("case {case}: the optimum is feasible"));
 
             let mut r: Vec<f64> = (0..n)
                 .map(|i| {

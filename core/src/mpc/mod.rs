@@ -168,6 +168,36 @@ impl core::fmt::Display for MpcStatus {
     }
 }
 
+/// Why [`Mpc::kkt_residual`] has no residual to report.
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub enum KktResidualError {
+    /// The forecast has fewer poses than the horizon has nodes.
+    ShortForecast {
+        /// Poses given.
+        poses: usize,
+        /// Nodes of the horizon.
+        horizon: usize,
+    },
+    /// The QP linearized at the current plan did not solve to optimality: its status.
+    QpNotOptimal(QpStatus),
+}
+
+impl core::fmt::Display for KktResidualError {
+    fn fmt(&self, f: &mut core::fmt::Formatter<'_>) -> core::fmt::Result {
+        match *self {
+            KktResidualError::ShortForecast { poses, horizon } => write!(
+                f,
+                "the forecast has {poses} poses for a horizon of {horizon} nodes"
+            ),
+            KktResidualError::QpNotOptimal(status) => {
+                write!(f, "the QP at the current plan ended {status}, not optimal")
+            }
+        }
+    }
+}
+
+impl core::error::Error for KktResidualError {}
+
 /// What one sample computed.
 #[derive(Clone, Copy, Debug, PartialEq)]
 pub struct StepReport {
@@ -492,11 +522,19 @@ impl Mpc {
     /// linearizes there, solves the QP, and returns the largest entry of H·step (the QP's
     /// stationarity is H·step + ∇cost + Aᵀλ = 0 with the exact gradients, so this is the
     /// NLP Lagrangian's gradient) together with the largest step. For tests and reports;
-    /// leaves the plan unchanged.
-    pub fn kkt_residual(&mut self, state: &RobotState, forecast: &[Pose]) -> Option<(f64, f64)> {
+    /// leaves the plan unchanged. Fails on a forecast shorter than the horizon, or when
+    /// that QP does not solve to optimality.
+    pub fn kkt_residual(
+        &mut self,
+        state: &RobotState,
+        forecast: &[Pose],
+    ) -> Result<(f64, f64), KktResidualError> {
         let n = self.config.horizon;
         if forecast.len() < n {
-            return None;
+            return Err(KktResidualError::ShortForecast {
+                poses: forecast.len(),
+                horizon: n,
+            });
         }
         let reference = self.bounded_reference(forecast);
         self.build_qp(state, &reference[..n]);
@@ -506,7 +544,7 @@ impl Mpc {
             self.solver
                 .solve_with_rows(&self.config.qp, Some(&warm), &mut self.row_values);
         if status != QpStatus::Optimal {
-            return None;
+            return Err(KktResidualError::QpNotOptimal(status));
         }
         let nu = NUM_JOINTS * n;
         let nv = nu + SLACKS_PER_NODE * n;
@@ -523,6 +561,6 @@ impl Mpc {
             residual = residual.max(libm::fabs(hs));
         }
         let largest = step[..nv].iter().fold(0.0f64, |m, v| m.max(libm::fabs(*v)));
-        Some((residual + self.solver.kkt_residuals().max(), largest))
+        Ok((residual + self.solver.kkt_residuals().max(), largest))
     }
 }

@@ -99,6 +99,7 @@ mod solution;
 mod solver;
 mod working_set;
 
+pub use optimality::DistanceBoundError;
 pub use problem::{DimensionError, QpProblem};
 pub use row_values::{DenseRows, RowValues};
 pub use settings::Settings;

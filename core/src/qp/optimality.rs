@@ -5,8 +5,52 @@
 use super::problem::{axpy, dot};
 use super::row_values::DenseRows;
 use super::settings::Settings;
-use super::solution::KktResiduals;
+use super::solution::{KktResiduals, Status};
 use super::solver::QpSolver;
+
+/// Why [`QpSolver::distance_bound`] certifies no bound.
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub enum DistanceBoundError {
+    /// `x0` or `lambda_bounds` is shorter than n, or `lambda_rows` shorter than m.
+    ShortSlice,
+    /// The modulus is not a positive number.
+    Modulus,
+    /// The problem in storage is refused as a solve would refuse it, with the status the
+    /// solve would end with (contradictory bounds, non-finite data, settings not valid).
+    Problem(Status),
+    /// x₀ violates a variable bound or a row beyond the primal tolerance.
+    InfeasiblePoint,
+    /// A multiplier acts on a side that does not exist (positive on an absent lower
+    /// bound, negative on an absent upper one).
+    AbsentSide,
+    /// The bound came out infinite or NaN (overflow, or a NaN in x₀ or the multipliers).
+    NotFinite,
+}
+
+impl core::fmt::Display for DistanceBoundError {
+    fn fmt(&self, f: &mut core::fmt::Formatter<'_>) -> core::fmt::Result {
+        match self {
+            DistanceBoundError::ShortSlice => {
+                f.write_str("x0 or a multiplier slice is shorter than the problem")
+            }
+            DistanceBoundError::Modulus => {
+                f.write_str("the strong-convexity modulus must be a positive number")
+            }
+            DistanceBoundError::Problem(status) => {
+                write!(f, "the problem is refused before solving ({status})")
+            }
+            DistanceBoundError::InfeasiblePoint => {
+                f.write_str("x0 violates a bound or a row beyond the primal tolerance")
+            }
+            DistanceBoundError::AbsentSide => {
+                f.write_str("a multiplier acts on a side that does not exist")
+            }
+            DistanceBoundError::NotFinite => f.write_str("the distance bound is not finite"),
+        }
+    }
+}
+
+impl core::error::Error for DistanceBoundError {}
 
 impl<const N: usize, const M: usize> QpSolver<N, M> {
     /// A bound on the distance ‖x* − x₀‖₂ from the point `x0` (length n) to the optimum
@@ -15,10 +59,10 @@ impl<const N: usize, const M: usize> QpSolver<N, M> {
     /// similar problem, e.g. the last SQP step's QP) and `modulus`, a lower bound on the
     /// smallest eigenvalue of H. With r the Lagrangian gradient at x₀ and C = Σ λᵢ cᵢ(x₀) ≥ 0
     /// the complementarity gap, strong convexity gives ‖x* − x₀‖ ≤ (‖r‖ + √(‖r‖² + 2μC)) / μ.
-    /// `None` when x₀ is infeasible (beyond the primal tolerance), a multiplier sits on a
-    /// side that does not exist, or a slice is short. Costs one H·x₀ and one pass over A's
-    /// nonzeros: far less than a solve, so a caller can skip a solve whose step would be
-    /// negligible.
+    /// Fails when x₀ is infeasible (beyond the primal tolerance), a multiplier sits on a
+    /// side that does not exist, or a slice is short (see [`DistanceBoundError`]). Costs
+    /// one H·x₀ and one pass over A's nonzeros: far less than a solve, so a caller can
+    /// skip a solve whose step would be negligible.
     pub fn distance_bound(
         &mut self,
         x0: &[f64],
@@ -26,40 +70,41 @@ impl<const N: usize, const M: usize> QpSolver<N, M> {
         lambda_rows: &[f64],
         modulus: f64,
         settings: &Settings,
-    ) -> Option<f64> {
+    ) -> Result<f64, DistanceBoundError> {
         let n = self.problem.n();
         let m = self.problem.m();
-        if x0.len() < n
-            || lambda_bounds.len() < n
-            || lambda_rows.len() < m
-            || modulus.partial_cmp(&0.0) != Some(core::cmp::Ordering::Greater)
-        {
-            return None;
+        if x0.len() < n || lambda_bounds.len() < n || lambda_rows.len() < m {
+            return Err(DistanceBoundError::ShortSlice);
+        }
+        if modulus.partial_cmp(&0.0) != Some(core::cmp::Ordering::Greater) {
+            return Err(DistanceBoundError::Modulus);
         }
         // Row norms and supports of the problem now in storage.
-        self.validate(settings, &DenseRows).ok()?;
+        self.validate(settings, &DenseRows)
+            .map_err(DistanceBoundError::Problem)?;
         let p = &self.problem;
         let tol = settings.primal_tolerance;
         let mut gap = 0.0;
-        // Distance of a value from a side, with the multiplier on it; None if infeasible.
-        let mut side = |value: f64, lo: f64, hi: f64, lambda: f64| -> Option<()> {
+        // Distance of a value from a side, with the multiplier on it; an error if
+        // infeasible.
+        let mut side = |value: f64, lo: f64, hi: f64, lambda: f64| {
             if value < lo - tol * (1.0 + libm::fabs(lo))
                 || value > hi + tol * (1.0 + libm::fabs(hi))
             {
-                return None;
+                return Err(DistanceBoundError::InfeasiblePoint);
             }
             if lambda > 0.0 {
                 if !lo.is_finite() {
-                    return None;
+                    return Err(DistanceBoundError::AbsentSide);
                 }
                 gap += lambda * (value - lo).max(0.0);
             } else if lambda < 0.0 {
                 if !hi.is_finite() {
-                    return None;
+                    return Err(DistanceBoundError::AbsentSide);
                 }
                 gap += -lambda * (hi - value).max(0.0);
             }
-            Some(())
+            Ok(())
         };
         let mut r = [0.0f64; N];
         for j in 0..n {
@@ -77,7 +122,11 @@ impl<const N: usize, const M: usize> QpSolver<N, M> {
         }
         let r_norm = crate::math::sqrt(dot(&r[..n], &r[..n]));
         let bound = (r_norm + crate::math::sqrt(r_norm * r_norm + 2.0 * modulus * gap)) / modulus;
-        bound.is_finite().then_some(bound)
+        if bound.is_finite() {
+            Ok(bound)
+        } else {
+            Err(DistanceBoundError::NotFinite)
+        }
     }
 
     /// The KKT residuals at the last iterate (O(mn); call it when needed, not per solve).

@@ -58,6 +58,13 @@
 //! Storage is fixed by the capacity `N` (variables) and `M` (rows): no allocation, no
 //! recursion, and the same inputs always give the same floating-point result.
 //!
+//! **Code.** `solver.rs` holds the solver and its dual iteration, `warm_start.rs` the start
+//! from a given working set, `factor.rs` the factorization both work on, and
+//! `optimality.rs` the checks of a point against the optimum (KKT residuals, a certified
+//! distance bound), which no solve needs. The problem, the settings, the working set and
+//! the solution's status have a file each; `row_support.rs` and `row_values.rs` are the
+//! rows' sparsity and the values a caller can supply for them.
+//!
 //! # Example
 //!
 //! ```
@@ -97,6 +104,7 @@ mod row_values;
 mod settings;
 mod solution;
 mod solver;
+mod warm_start;
 mod working_set;
 
 pub use optimality::DistanceBoundError;

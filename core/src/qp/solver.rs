@@ -9,7 +9,7 @@ use super::solution::Status;
 use super::working_set::{ActiveConstraint, WorkingSet};
 
 /// Per-constraint state: not in the working set.
-const INACTIVE: i8 = 0;
+pub(super) const INACTIVE: i8 = 0;
 /// Per-constraint state: active at its lower side.
 const AT_LOWER: i8 = 1;
 /// Per-constraint state: active at its upper side.
@@ -22,6 +22,29 @@ fn zero_row_violated(lo: f64, hi: f64, settings: &Settings) -> bool {
     lo > tol * (1.0 + libm::fabs(lo)) || hi < -tol * (1.0 + libm::fabs(hi))
 }
 
+/// The step directions of one step towards a violated constraint p, as far as the step
+/// lengths need them (the directions themselves are in the solver's `rdir` and `w`).
+struct StepDirections {
+    /// ‖w‖², the squared norm of p's transformed normal outside the active span: how far
+    /// a unit step moves p's value.
+    n2: f64,
+    /// p lies in the span of the active normals: no primal step (only the dual one).
+    dependent: bool,
+}
+
+impl StepDirections {
+    /// The full step length t2, the primal step that makes p hold (`slack` = nᵀx − b of p,
+    /// negative while violated); infinite when p is dependent.
+    #[inline]
+    fn full_step_length(&self, slack: f64) -> f64 {
+        if self.dependent {
+            f64::INFINITY
+        } else {
+            -slack / self.n2
+        }
+    }
+}
+
 /// A dense, strictly convex QP solver with capacity `N` variables and `M` rows.
 ///
 /// Owns the problem storage (fill it through [`QpSolver::problem_mut`]), the factorization
@@ -29,9 +52,9 @@ fn zero_row_violated(lo: f64, hi: f64, settings: &Settings) -> bool {
 #[derive(Clone)]
 pub struct QpSolver<const N: usize, const M: usize> {
     pub(super) problem: QpProblem<N, M>,
-    factor: Factor<N>,
+    pub(super) factor: Factor<N>,
     /// Euclidean norm of each row of A (0 for an all-zero row, which is never selected).
-    row_norm: [f64; M],
+    pub(super) row_norm: [f64; M],
     /// Where each row of A can be nonzero.
     pub(super) row_support: [RowSupport; M],
     /// The settings the problem in storage was last validated with (row norms and
@@ -43,7 +66,7 @@ pub struct QpSolver<const N: usize, const M: usize> {
     pattern_dims: Option<(usize, usize)>,
     /// The caller promised that A keeps the sparsity of `pattern`.
     pattern_kept: bool,
-    row_state: [i8; M],
+    pub(super) row_state: [i8; M],
     /// Screening of the feasibility scan: the path length `travelled` up to which each row
     /// is known to hold (its scaled distance from its nearer side when last evaluated, plus
     /// `travelled` then). A row's value moves by at most ‖Δx‖ per unit of its norm, so a
@@ -58,20 +81,20 @@ pub struct QpSolver<const N: usize, const M: usize> {
     /// x or the multipliers moved by a step since they were last computed from the
     /// working set.
     stepped: bool,
-    bound_state: [i8; N],
+    pub(super) bound_state: [i8; N],
     /// Active constraints in factor order, with their multipliers (of the scaled normal).
-    active: [ActiveConstraint; N],
-    u: [f64; N],
+    pub(super) active: [ActiveConstraint; N],
+    pub(super) u: [f64; N],
     pub(super) x: [f64; N],
     /// A candidate's part outside the active span, then the primal step direction.
     w: [f64; N],
     /// The dual step direction; also the right-hand sides of the active constraints.
-    rdir: [f64; N],
+    pub(super) rdir: [f64; N],
     pub(super) lambda_bounds: [f64; N],
     pub(super) lambda_rows: [f64; M],
     working_set: WorkingSet<N>,
     status: Status,
-    iterations: u32,
+    pub(super) iterations: u32,
 }
 
 impl<const N: usize, const M: usize> QpSolver<N, M> {
@@ -275,12 +298,37 @@ impl<const N: usize, const M: usize> QpSolver<N, M> {
         self.status
     }
 
+    /// One solve of the problem in storage: the start, then the dual iteration.
     fn run<R: RowValues>(
         &mut self,
         settings: &Settings,
         warm: Option<&WorkingSet<N>>,
         rows: &mut R,
     ) -> Status {
+        if let Err(status) = self.set_up(settings, rows) {
+            return status;
+        }
+        self.add_equalities(settings);
+        if let Some(ws) = warm.filter(|ws| !ws.is_empty()) {
+            if self.equality_minimizer_is_optimal(settings, rows) {
+                return Status::Optimal;
+            }
+            self.install_warm_set(ws, settings);
+        }
+        if let Err(status) = self.drop_wrong_sign_multipliers(settings) {
+            return status;
+        }
+        // The start: the minimizer on the working set, every multiplier of the right sign.
+        self.solve_working_set();
+        if !self.x[..self.problem.n()].iter().all(|v| v.is_finite()) {
+            return Status::NumericalFailure;
+        }
+        self.dual_iteration(settings, rows)
+    }
+
+    /// Checks the problem, factorizes H and empties the working set, with x at zero; on
+    /// failure, the status to end with.
+    fn set_up<R: RowValues>(&mut self, settings: &Settings, rows: &R) -> Result<(), Status> {
         let n = self.problem.n();
         let m = self.problem.m();
         self.factor.q = 0;
@@ -289,73 +337,39 @@ impl<const N: usize, const M: usize> QpSolver<N, M> {
         self.row_clear_until[..m].fill(f64::NEG_INFINITY);
         if let Err(status) = self.validate(settings, rows) {
             self.factor.n = n;
-            return status;
+            return Err(status);
         }
         if self.factor.factorize(&self.problem.h, n).is_err() {
             self.factor.n = n;
-            return Status::NumericalFailure;
+            return Err(Status::NumericalFailure);
         }
         self.factor.set_gradient(&self.problem.g);
         self.bound_state[..n].fill(INACTIVE);
         self.row_state[..m].fill(INACTIVE);
+        Ok(())
+    }
 
+    /// Adds the equality constraints to the working set.
+    fn add_equalities(&mut self, settings: &Settings) {
         // Equalities first: they stay in the working set for good.
-        for j in 0..n {
+        for j in 0..self.problem.n() {
             if self.problem.lb[j] == self.problem.ub[j] {
                 self.force_add(ActiveConstraint::LowerBound(j as u16), settings);
             }
         }
-        for i in 0..m {
+        for i in 0..self.problem.m() {
             if self.problem.lb_a[i] == self.problem.ub_a[i] && self.row_norm[i] > 0.0 {
                 self.force_add(ActiveConstraint::LowerRow(i as u16), settings);
             }
         }
-        if let Some(ws) = warm.filter(|ws| !ws.is_empty()) {
-            // If the equality-constrained minimizer is already feasible it is the
-            // solution: installing the warm set would only cost removals.
-            self.solve_working_set();
-            if self.x[..n].iter().all(|v| v.is_finite())
-                && self.most_violated(settings, true, rows).is_none()
-            {
-                return Status::Optimal;
-            }
-            self.install_warm_set(ws, settings);
-        }
-        // A warm start may carry constraints whose multipliers now have the wrong sign:
-        // drop them (most negative first) until the start is dual feasible. Until then
-        // only the multipliers are computed (O(q²) each); x once at the end.
-        self.load_active_rhs();
-        self.factor.multipliers(&self.rdir, &mut self.u);
-        loop {
-            let q = self.factor.q;
-            let umax = self.u[..q]
-                .iter()
-                .fold(0.0f64, |a, &b| a.max(libm::fabs(b)));
-            let mut worst = None;
-            let mut worst_u = -settings.dual_tolerance * (1.0 + umax);
-            for k in 0..q {
-                if !self.is_equality(self.active[k]) && self.u[k] < worst_u {
-                    worst_u = self.u[k];
-                    worst = Some(k);
-                }
-            }
-            let Some(k) = worst else { break };
-            if self.iterations >= settings.max_iterations {
-                self.solve_working_set();
-                return Status::IterationLimit;
-            }
-            self.drop_active(k);
-            self.iterations += 1;
-            self.load_active_rhs();
-            self.factor.multipliers(&self.rdir, &mut self.u);
-        }
-        self.solve_working_set();
-        if !self.x[..n].iter().all(|v| v.is_finite()) {
-            return Status::NumericalFailure;
-        }
+    }
 
-        let dep2 = settings.dependency_tolerance * settings.dependency_tolerance;
+    /// The dual iteration of Goldfarb and Idnani from a dual-feasible start: while a
+    /// constraint is violated, bring the most violated one in. Every constraint added or
+    /// dropped counts against the iteration cap.
+    fn dual_iteration<R: RowValues>(&mut self, settings: &Settings, rows: &mut R) -> Status {
         loop {
+            // Step 1: pick the most violated constraint; none left: x is optimal.
             let Some((p, violation)) = self.most_violated(settings, false, rows) else {
                 // Recompute x and u from the final working set: removes the drift of the
                 // step updates.
@@ -367,74 +381,121 @@ impl<const N: usize, const M: usize> QpSolver<N, M> {
             if self.iterations >= settings.max_iterations {
                 return Status::IterationLimit;
             }
-            // Bring constraint p in: move x and the multipliers along the dual step
-            // until p holds, removing blocking active constraints on the way.
-            self.transform(p);
-            let mut slack = -violation; // nᵀx − b of p (negative while violated)
-            let mut u_p = 0.0;
-            loop {
-                let (r2, n2) = self.factor.split(&mut self.rdir, &mut self.w);
-                let q = self.factor.q;
-                // With n active normals the span is everything: whatever rounding leaves
-                // of w is noise (and the storage holds no more than n).
-                let dependent = q >= n || n2 <= dep2 * (r2 + n2);
-                let mut t1 = f64::INFINITY;
-                let mut block = None;
-                for k in 0..q {
-                    if self.rdir[k] > 0.0 && !self.is_equality(self.active[k]) {
-                        let t = self.u[k] / self.rdir[k];
-                        if t < t1 {
-                            t1 = t;
-                            block = Some(k);
-                        }
-                    }
-                }
-                let t1 = t1.max(0.0);
-                let t2 = if dependent {
-                    f64::INFINITY
-                } else {
-                    -slack / n2
-                };
-                if block.is_none() && dependent {
-                    // p is a combination of the active normals with the wrong signs.
-                    return Status::Infeasible;
-                }
-                if !(t1.is_finite() || t2.is_finite()) {
-                    return Status::NumericalFailure;
-                }
-                let t = t1.min(t2);
-                if !dependent && t > 0.0 {
-                    // The primal step direction U⁻ᵀw = H⁻¹ times p's normal projected
-                    // off the active ones (G–I's J₂J₂ᵀn).
-                    self.factor.solve_ut(&mut self.w[..n]);
-                    axpy(t, &self.w[..n], &mut self.x[..n]);
-                    self.stepped = true;
-                    self.travelled += t * crate::math::sqrt(dot(&self.w[..n], &self.w[..n]));
-                    slack += t * n2;
-                }
-                for k in 0..q {
-                    self.u[k] -= t * self.rdir[k];
-                }
-                self.stepped |= t != 0.0;
-                u_p += t;
-                self.iterations += 1;
-                if t2 <= t1 {
-                    let q = self.factor.q;
-                    self.factor.add(&self.rdir, n2);
-                    self.active[q] = p;
-                    self.u[q] = u_p;
-                    self.set_state(p, true);
-                    break;
-                }
-                // A blocking constraint leaves; keep going for p.
-                if let Some(k) = block {
-                    self.drop_active(k);
-                }
-                if self.iterations >= settings.max_iterations {
-                    return Status::IterationLimit;
+            // Step 2: bring it in.
+            if let Err(status) = self.bring_in(p, violation, settings) {
+                return status;
+            }
+        }
+    }
+
+    /// Goldfarb and Idnani's step 2 for the violated constraint p (`violation` its scaled
+    /// violation): ends with p active, or with the status the solve ends with.
+    fn bring_in(
+        &mut self,
+        p: ActiveConstraint,
+        violation: f64,
+        settings: &Settings,
+    ) -> Result<(), Status> {
+        // Bring constraint p in: move x and the multipliers along the dual step
+        // until p holds, removing blocking active constraints on the way.
+        self.transform(p);
+        let mut slack = -violation; // nᵀx − b of p (negative while violated)
+        let mut u_p = 0.0;
+        loop {
+            // (a) The step directions.
+            let dir = self.step_directions(settings);
+            // (b) The step lengths: partial (until an active multiplier reaches zero) and
+            // full (until p holds).
+            let (t1, block) = self.partial_step_length();
+            let t2 = dir.full_step_length(slack);
+            if block.is_none() && dir.dependent {
+                // p is a combination of the active normals with the wrong signs.
+                return Err(Status::Infeasible);
+            }
+            if !(t1.is_finite() || t2.is_finite()) {
+                return Err(Status::NumericalFailure);
+            }
+            // (c) The step, the shorter of the two.
+            let t = t1.min(t2);
+            self.take_step(t, &dir, &mut slack);
+            u_p += t;
+            self.iterations += 1;
+            if t2 <= t1 {
+                // Full step: p holds, and enters.
+                self.add_active(p, u_p, dir.n2);
+                return Ok(());
+            }
+            // Partial step: a blocking constraint leaves; keep going for p.
+            if let Some(k) = block {
+                self.drop_active(k);
+            }
+            if self.iterations >= settings.max_iterations {
+                return Err(Status::IterationLimit);
+            }
+        }
+    }
+
+    /// Splits the loaded candidate p's transformed normal into its part in the active
+    /// span (the dual step direction, into `rdir`) and the rest (`w`, which
+    /// `take_step` turns into the primal step direction).
+    #[inline]
+    fn step_directions(&mut self, settings: &Settings) -> StepDirections {
+        let dep2 = settings.dependency_tolerance * settings.dependency_tolerance;
+        let (r2, n2) = self.factor.split(&mut self.rdir, &mut self.w);
+        // With n active normals the span is everything: whatever rounding leaves of w is
+        // noise (and the storage holds no more than n).
+        let dependent = self.factor.q >= self.problem.n() || n2 <= dep2 * (r2 + n2);
+        StepDirections { n2, dependent }
+    }
+
+    /// The partial step length t1, the longest dual step that keeps every active
+    /// inequality's multiplier non-negative (infinite when none decreases), with the
+    /// active constraint that blocks it.
+    #[inline]
+    fn partial_step_length(&self) -> (f64, Option<usize>) {
+        let mut t1 = f64::INFINITY;
+        let mut block = None;
+        for k in 0..self.factor.q {
+            if self.rdir[k] > 0.0 && !self.is_equality(self.active[k]) {
+                let t = self.u[k] / self.rdir[k];
+                if t < t1 {
+                    t1 = t;
+                    block = Some(k);
                 }
             }
         }
+        (t1.max(0.0), block)
+    }
+
+    /// Moves x (when p is independent of the active constraints) and the multipliers by
+    /// the step of length t, updating p's `slack`.
+    #[inline]
+    fn take_step(&mut self, t: f64, dir: &StepDirections, slack: &mut f64) {
+        let n = self.problem.n();
+        if !dir.dependent && t > 0.0 {
+            // The primal step direction U⁻ᵀw = H⁻¹ times p's normal projected off the
+            // active ones (G–I's J₂J₂ᵀn).
+            self.factor.solve_ut(&mut self.w[..n]);
+            axpy(t, &self.w[..n], &mut self.x[..n]);
+            self.stepped = true;
+            self.travelled += t * crate::math::sqrt(dot(&self.w[..n], &self.w[..n]));
+            *slack += t * dir.n2;
+        }
+        for k in 0..self.factor.q {
+            self.u[k] -= t * self.rdir[k];
+        }
+        self.stepped |= t != 0.0;
+    }
+
+    /// Makes p, just brought to hold with multiplier `u_p`, active constraint q (`n2` from
+    /// its step directions).
+    #[inline]
+    fn add_active(&mut self, p: ActiveConstraint, u_p: f64, n2: f64) {
+        let q = self.factor.q;
+        self.factor.add(&self.rdir, n2);
+        self.active[q] = p;
+        self.u[q] = u_p;
+        self.set_state(p, true);
     }
 
     /// Checks sizes and data; computes the row norms and supports. Done once per problem
@@ -525,50 +586,9 @@ impl<const N: usize, const M: usize> QpSolver<N, M> {
         self.scan_len = len;
     }
 
-    fn warm_entry_usable(&self, c: ActiveConstraint) -> bool {
-        let n = self.problem.n();
-        let m = self.problem.m();
-        let p = &self.problem;
-        match c {
-            ActiveConstraint::LowerBound(j) | ActiveConstraint::UpperBound(j) => {
-                let j = j as usize;
-                j < n
-                    && self.bound_state[j] == INACTIVE
-                    && p.lb[j] != p.ub[j]
-                    && match c {
-                        ActiveConstraint::LowerBound(_) => p.lb[j].is_finite(),
-                        _ => p.ub[j].is_finite(),
-                    }
-            }
-            ActiveConstraint::LowerRow(i) | ActiveConstraint::UpperRow(i) => {
-                let i = i as usize;
-                i < m
-                    && self.row_state[i] == INACTIVE
-                    && self.row_norm[i] > 0.0
-                    && p.lb_a[i] != p.ub_a[i]
-                    && match c {
-                        ActiveConstraint::LowerRow(_) => p.lb_a[i].is_finite(),
-                        _ => p.ub_a[i].is_finite(),
-                    }
-            }
-        }
-    }
-
-    /// Installs the usable entries of a warm working set, in its order.
-    fn install_warm_set(&mut self, ws: &WorkingSet<N>, settings: &Settings) {
-        for &c in ws.as_slice() {
-            if self.factor.q >= self.problem.n() {
-                return;
-            }
-            if self.warm_entry_usable(c) {
-                self.force_add(c, settings);
-            }
-        }
-    }
-
     /// Adds `c` to the working set without a step (equalities, warm start); skipped when
     /// linearly dependent on the active ones.
-    fn force_add(&mut self, c: ActiveConstraint, settings: &Settings) {
+    pub(super) fn force_add(&mut self, c: ActiveConstraint, settings: &Settings) {
         if self.factor.q >= self.problem.n() {
             return;
         }
@@ -586,7 +606,7 @@ impl<const N: usize, const M: usize> QpSolver<N, M> {
     }
 
     /// Removes the active constraint at position k.
-    fn drop_active(&mut self, k: usize) {
+    pub(super) fn drop_active(&mut self, k: usize) {
         let c = self.active[k];
         self.factor.remove(k);
         let q = self.factor.q;
@@ -598,7 +618,7 @@ impl<const N: usize, const M: usize> QpSolver<N, M> {
     }
 
     /// x and the multipliers u of the equality-constrained QP on the working set.
-    fn solve_working_set(&mut self) {
+    pub(super) fn solve_working_set(&mut self) {
         self.load_active_rhs();
         let n = self.problem.n();
         self.stepped = false;
@@ -614,7 +634,7 @@ impl<const N: usize, const M: usize> QpSolver<N, M> {
     }
 
     /// `rdir[..q]` ← the right-hand sides b_k of the active constraints.
-    fn load_active_rhs(&mut self) {
+    pub(super) fn load_active_rhs(&mut self) {
         for k in 0..self.factor.q {
             self.rdir[k] = self.rhs(self.active[k]);
         }
@@ -649,7 +669,7 @@ impl<const N: usize, const M: usize> QpSolver<N, M> {
         }
     }
 
-    fn is_equality(&self, c: ActiveConstraint) -> bool {
+    pub(super) fn is_equality(&self, c: ActiveConstraint) -> bool {
         let p = &self.problem;
         match c {
             ActiveConstraint::LowerBound(j) | ActiveConstraint::UpperBound(j) => {
@@ -680,7 +700,7 @@ impl<const N: usize, const M: usize> QpSolver<N, M> {
 
     /// The inactive constraint with the largest scaled violation beyond the tolerance,
     /// with that violation; with `any`, the first one found.
-    fn most_violated<R: RowValues>(
+    pub(super) fn most_violated<R: RowValues>(
         &mut self,
         settings: &Settings,
         any: bool,

@@ -2,12 +2,14 @@
 //! current plan (Gauss–Newton Hessian, exact cost gradient, rows of every constraint).
 
 use super::config::MpcConfig;
+use super::node_rows::NodeStateRows;
 use super::node_rows::RowKind;
 use super::slacks::RowSlack;
-use super::{merit, Mpc, RobotState, FRAME_SLOTS, NUM_JOINTS, SLACKS_PER_NODE};
+use super::{merit, Mpc, Node, RobotState, FRAME_SLOTS, NUM_JOINTS, SLACKS_PER_NODE};
 use crate::forecast::Pose;
 use crate::kinematics::quaternion::align_sign;
 use crate::kinematics::{ur_manipulability, Arm, JointFrames};
+use crate::qp::QpProblem;
 use crate::types::Joints;
 use nalgebra::SMatrix;
 
@@ -45,7 +47,6 @@ impl Mpc {
         let m = cfg.qp_rows();
         // Sizes were validated against the capacity when the configuration was accepted.
         let _ = self.solver.set_dims(nv, m);
-        let coeff = |steps: usize| ts * ts * (steps as f64 - 0.5);
         if structural {
             self.row_values.set_model(n, ts);
         }
@@ -54,226 +55,42 @@ impl Mpc {
             .kinematics_valid
             .then_some(&self.kinematics[self.current]);
         self.kinematics_valid = false;
-
-        // Predicted states.
-        let mut theta = state.theta;
-        let mut theta_dot = state.theta_dot;
-        for k in 0..n {
-            theta += theta_dot * ts + self.plan[k] * (0.5 * ts * ts);
-            theta_dot += self.plan[k] * ts;
-            self.nodes[k].theta = theta;
-            self.nodes[k].theta_dot = theta_dot;
-        }
+        predict_states(&mut self.nodes[..n], state, &self.plan[..n], ts);
 
         let qp = self.solver.problem_mut_same_pattern();
-        // Every entry of H's input block is written below, and the diagonal of its slack
-        // block; nothing writes the rest of the slack rows and columns, so they stay zero
-        // from the structural pass on.
         if structural {
-            for r in nu..nv {
-                qp.h[r][..nv].fill(0.0);
-            }
-            for r in 0..nu {
-                qp.h[r][nu..nv].fill(0.0);
-            }
+            clear_structure(qp, nu, nv, m);
         }
         qp.g[..nv].fill(0.0);
-        if structural {
-            // Every row may hold its slack's coefficient in any slack column: a QP with only
-            // some slacks puts them in the first ones (`lay_out_slacks` writes the values).
-            for a in qp.a.iter_mut().take(m) {
-                a[..nu].fill(0.0);
-                a[nu..nv].fill(1.0);
-            }
-        }
 
         // Rows, node by node; also the pose-error Hessian blocks and gradients.
-        let mut row = 0;
+        let mut rows = RowWriter {
+            qp,
+            row_values: &mut self.row_values,
+            structural,
+            ts,
+            row: 0,
+        };
         for k in 1..=n {
             let node = &mut self.nodes[k - 1];
-            let reference = &forecast[k - 1];
             let frames = cached_frames(&self.arm, cache, k - 1, &node.theta);
-            let jac = frames.geometric_jacobian();
-            let q = align_sign(&frames.ee_quaternion(), &reference.orientation);
-            let qjac = frames.quaternion_jacobian(&q);
-            let mut g7 = SMatrix::<f64, 7, 6>::zeros();
-            g7.fixed_view_mut::<3, 6>(0, 0)
-                .copy_from(&jac.fixed_view::<3, 6>(0, 0));
-            g7.fixed_view_mut::<4, 6>(3, 0).copy_from(&qjac);
-            let p = frames.ee_position();
-            let mut residual = nalgebra::SVector::<f64, 7>::zeros();
-            for a in 0..3 {
-                residual[a] = p[a] - reference.position[a];
-            }
-            for a in 0..4 {
-                residual[3 + a] = q[a] - reference.orientation[a];
-            }
-            let weights = nalgebra::SVector::<f64, 7>::from(cfg.weight_pose);
-            let weighted = SMatrix::<f64, 7, 6>::from_fn(|r, c| g7[(r, c)] * weights[r]);
-            node.w = g7.transpose() * weighted;
-            node.grad = weighted.transpose() * residual;
-
-            let slack_joint = nu + SLACKS_PER_NODE * (k - 1);
-            let slack_cart = slack_joint + 1;
-            let node_theta = node.theta;
-            let node_theta_dot = node.theta_dot;
-            // Joint speed rows: θ̇_k + Ts Σ_{j<k} Δu_j within ±limit, softened by s_joint.
-            // The joint rows' coefficients are the model's own and never change: only the
-            // structural pass writes them, every pass their bounds.
-            for i in 0..NUM_JOINTS {
-                for side in [1.0, -1.0] {
-                    if structural {
-                        let a = &mut qp.a[row];
-                        for j in 0..k {
-                            a[j * NUM_JOINTS + i] = ts;
-                        }
-                        self.row_values.slacks[row] = RowSlack::new(slack_joint - nu, -side);
-                        let (node, joint) = ((k - 1) as u8, i as u8);
-                        self.row_values
-                            .set_kind(row, RowKind::Speed { node, joint });
-                    }
-                    set_one_sided(qp, row, side, cfg.speed_limit, node_theta_dot[i]);
-                    row += 1;
-                }
-            }
-            // Joint limit rows: θ_k + Σ c(k−j) Δu_j within [lower, upper].
-            for i in cfg.limited_joints() {
-                for side in [1.0, -1.0] {
-                    if structural {
-                        let a = &mut qp.a[row];
-                        for j in 0..k {
-                            a[j * NUM_JOINTS + i] = coeff(k - j);
-                        }
-                        self.row_values.slacks[row] = RowSlack::new(slack_joint - nu, -side);
-                        let (node, joint) = ((k - 1) as u8, i as u8);
-                        self.row_values
-                            .set_kind(row, RowKind::Angle { node, joint });
-                    }
-                    let bound = if side > 0.0 {
-                        cfg.joint_upper[i]
-                    } else {
-                        -cfg.joint_lower[i]
-                    };
-                    set_one_sided(qp, row, side, bound, node_theta[i]);
-                    row += 1;
-                }
-            }
-            // Cartesian rows: value + ∇valueᵀ δθ_k + s_cart ≥ bound.
-            let row_values = &mut self.row_values;
-            let mut cartesian_row = |gradient: &Joints, margin: f64, row: &mut usize| {
-                let gradient = if structural {
-                    &Joints::repeat(1.0)
-                } else {
-                    gradient
-                };
-                let a = &mut qp.a[*row];
-                for j in 0..k {
-                    let c = coeff(k - j);
-                    for i in 0..NUM_JOINTS {
-                        a[j * NUM_JOINTS + i] = c * gradient[i];
-                    }
-                }
-                if structural {
-                    row_values.slacks[*row] = RowSlack::new(slack_cart - nu, 1.0);
-                    let node = (k - 1) as u8;
-                    row_values.set_kind(*row, RowKind::Cartesian { node });
-                }
-                row_values.set_gradient(*row, gradient);
-                qp.lb_a[*row] = -margin;
-                qp.ub_a[*row] = f64::INFINITY;
-                *row += 1;
-            };
-            for_each_obstacle(cfg, &frames, |gradient, margin| {
-                cartesian_row(gradient, margin, &mut row)
-            });
-            if cfg.min_manipulability > 0.0 {
-                let man = ur_manipulability(&cfg.dh, &frames);
-                let sign = if man.det < 0.0 { -1.0 } else { 1.0 };
-                let margin = sign * man.det - cfg.min_manipulability;
-                cartesian_row(&(man.gradient * sign), margin, &mut row);
-            }
+            (node.w, node.grad) = pose_error_terms(cfg, &frames, &forecast[k - 1]);
+            rows.node_rows(cfg, k, node, &frames);
         }
-        debug_assert_eq!(row, cfg.rows_per_node() * n);
-
-        // The obstacle rows inside the first interval: θ(t) = θ₀ + θ̇₀t + u₀t²/2 there, so
-        // a row reaches the first node's inputs with coefficient t²/2, and shares node 1's
-        // Cartesian slack.
-        let slack_cart = nu + 1;
+        debug_assert_eq!(rows.row, cfg.rows_per_node() * n);
+        // The obstacle rows inside the first interval, after the node rows.
         for check in 1..=cfg.interval_checks {
             let (t, theta_t) =
                 merit::interval_angles(cfg, &state.theta, &state.theta_dot, &self.plan[0], check);
-            let c = 0.5 * t * t;
             let frames = cached_frames(&self.arm, cache, n + check - 1, &theta_t);
-            for_each_obstacle(cfg, &frames, |gradient, margin| {
-                let a = &mut qp.a[row];
-                for i in 0..NUM_JOINTS {
-                    a[i] = if structural { 1.0 } else { c * gradient[i] };
-                }
-                if structural {
-                    self.row_values.slacks[row] = RowSlack::new(slack_cart - nu, 1.0);
-                    self.row_values.set_kind(row, RowKind::Dense);
-                }
-                qp.lb_a[row] = -margin;
-                qp.ub_a[row] = f64::INFINITY;
-                row += 1;
-            });
+            rows.interval_rows(cfg, t, &frames);
         }
-        debug_assert_eq!(row, m);
+        debug_assert_eq!(rows.row, m);
 
-        // Hessian and gradient in Δu: pose terms through the scalar coefficients. Block
-        // (j, l), j ≥ l, of the inputs of nodes j and l is Σ_{k>j} c(k−j) c(k−l) W_k; c is
-        // linear, c(k−l) = c(k−j) + Ts²(j−l), so the block is P_j + Ts²(j−l)·S_j with
-        // P_j = Σ_{k>j} c(k−j)² W_k and S_j = Σ_{k>j} c(k−j) W_k: two sums per node instead
-        // of one per block, all of positive multiples of the PSD W_k (no cancellation).
-        for k in 1..=n {
-            let node = &self.nodes[k - 1];
-            for j in 0..k {
-                let cj = coeff(k - j);
-                for i in 0..NUM_JOINTS {
-                    qp.g[j * NUM_JOINTS + i] += cj * node.grad[i];
-                }
-            }
-        }
-        for j in 0..n {
-            let mut p = SMatrix::<f64, 6, 6>::zeros();
-            let mut s = SMatrix::<f64, 6, 6>::zeros();
-            for k in j + 1..=n {
-                let c = coeff(k - j);
-                let w = &self.nodes[k - 1].w;
-                p += w * (c * c);
-                s += w * c;
-            }
-            for l in 0..=j {
-                let block = p + s * (ts * ts * (j - l) as f64);
-                for a in 0..NUM_JOINTS {
-                    for b in 0..NUM_JOINTS {
-                        qp.h[j * NUM_JOINTS + a][l * NUM_JOINTS + b] = block[(a, b)];
-                        qp.h[l * NUM_JOINTS + b][j * NUM_JOINTS + a] = block[(a, b)];
-                    }
-                }
-            }
-        }
-        // Joint speeds at the nodes, the inputs themselves, bounds.
-        let wv = cfg.weight_speed;
-        let wu = cfg.weight_accel;
-        for j in 0..n {
-            let later_speed_sum = self.nodes[j..n]
-                .iter()
-                .fold(Joints::zeros(), |s, nd| s + nd.theta_dot);
-            for l in 0..n {
-                let count = (n - j.max(l)) as f64;
-                for i in 0..NUM_JOINTS {
-                    qp.h[j * NUM_JOINTS + i][l * NUM_JOINTS + i] += wv * ts * ts * count;
-                }
-            }
-            for i in 0..NUM_JOINTS {
-                let v = j * NUM_JOINTS + i;
-                qp.h[v][v] += wu;
-                qp.g[v] += wv * ts * later_speed_sum[i] + wu * self.plan[j][i];
-                qp.lb[v] = -cfg.accel_limit - self.plan[j][i];
-                qp.ub[v] = cfg.accel_limit - self.plan[j][i];
-            }
-        }
+        let qp = rows.qp;
+        add_pose_cost(qp, &self.nodes[..n], ts);
+        add_speed_and_input_cost(qp, cfg, &self.nodes[..n], &self.plan[..n]);
+        // The slacks: their quadratic and L1 penalties, and s ≥ 0.
         for s in nu..nv {
             qp.h[s][s] = cfg.slack_l2;
             qp.g[s] = cfg.slack_l1;
@@ -283,10 +100,294 @@ impl Mpc {
     }
 }
 
+/// c(s) = Ts²(s − ½), the coefficient of an input in the angle change it causes s nodes
+/// later.
+#[inline]
+fn coeff(ts: f64, steps: usize) -> f64 {
+    ts * ts * (steps as f64 - 0.5)
+}
+
+/// The predicted states of the nodes (node k + 1 in `nodes[k]`) under the plan's inputs
+/// from `state`.
+#[inline]
+fn predict_states(nodes: &mut [Node], state: &RobotState, plan: &[Joints], ts: f64) {
+    let mut theta = state.theta;
+    let mut theta_dot = state.theta_dot;
+    for (node, u) in nodes.iter_mut().zip(plan) {
+        theta += theta_dot * ts + u * (0.5 * ts * ts);
+        theta_dot += u * ts;
+        node.theta = theta;
+        node.theta_dot = theta_dot;
+    }
+}
+
+/// Clears, on the structural pass, what the later passes do not write: H's slack rows and
+/// columns, and A's rows (with a one in every slack column).
+#[inline]
+fn clear_structure<const N: usize, const M: usize>(
+    qp: &mut QpProblem<N, M>,
+    nu: usize,
+    nv: usize,
+    m: usize,
+) {
+    // Every entry of H's input block is written below, and the diagonal of its slack
+    // block; nothing writes the rest of the slack rows and columns, so they stay zero
+    // from the structural pass on.
+    for r in nu..nv {
+        qp.h[r][..nv].fill(0.0);
+    }
+    for r in 0..nu {
+        qp.h[r][nu..nv].fill(0.0);
+    }
+    // Every row may hold its slack's coefficient in any slack column: a QP with only
+    // some slacks puts them in the first ones (`lay_out_slacks` writes the values).
+    for a in qp.a.iter_mut().take(m) {
+        a[..nu].fill(0.0);
+        a[nu..nv].fill(1.0);
+    }
+}
+
+/// The Gauss–Newton Hessian block GᵀQG and the gradient GᵀQr of a node's pose error r
+/// (position, then quaternion against the sign nearest the reference) at `frames`.
+#[inline]
+fn pose_error_terms(
+    cfg: &MpcConfig,
+    frames: &JointFrames,
+    reference: &Pose,
+) -> (SMatrix<f64, 6, 6>, Joints) {
+    let jac = frames.geometric_jacobian();
+    let q = align_sign(&frames.ee_quaternion(), &reference.orientation);
+    let qjac = frames.quaternion_jacobian(&q);
+    let mut g7 = SMatrix::<f64, 7, 6>::zeros();
+    g7.fixed_view_mut::<3, 6>(0, 0)
+        .copy_from(&jac.fixed_view::<3, 6>(0, 0));
+    g7.fixed_view_mut::<4, 6>(3, 0).copy_from(&qjac);
+    let p = frames.ee_position();
+    let mut residual = nalgebra::SVector::<f64, 7>::zeros();
+    for a in 0..3 {
+        residual[a] = p[a] - reference.position[a];
+    }
+    for a in 0..4 {
+        residual[3 + a] = q[a] - reference.orientation[a];
+    }
+    let weights = nalgebra::SVector::<f64, 7>::from(cfg.weight_pose);
+    let weighted = SMatrix::<f64, 7, 6>::from_fn(|r, c| g7[(r, c)] * weights[r]);
+    (g7.transpose() * weighted, weighted.transpose() * residual)
+}
+
+/// Writes the QP's constraint rows in their order, from row 0: each row's bounds, and its
+/// coefficients where they change (the joint rows' on the structural pass only), its slack
+/// and its kind (structural pass) for the solver's scans.
+struct RowWriter<'a, const N: usize, const M: usize> {
+    qp: &'a mut QpProblem<N, M>,
+    row_values: &'a mut NodeStateRows,
+    structural: bool,
+    ts: f64,
+    /// The next row to write.
+    row: usize,
+}
+
+impl<const N: usize, const M: usize> RowWriter<'_, N, M> {
+    /// The rows of node k (1-based) at its predicted state `node`, whose forward
+    /// kinematics are `frames`: joint speeds, joint limits, then the Cartesian rows.
+    #[inline]
+    fn node_rows(&mut self, cfg: &MpcConfig, k: usize, node: &Node, frames: &JointFrames) {
+        let ts = self.ts;
+        let structural = self.structural;
+        let slack_joint = SLACKS_PER_NODE * (k - 1);
+        let slack_cart = slack_joint + 1;
+        let node_theta = node.theta;
+        let node_theta_dot = node.theta_dot;
+        // Joint speed rows: θ̇_k + Ts Σ_{j<k} Δu_j within ±limit, softened by s_joint.
+        // The joint rows' coefficients are the model's own and never change: only the
+        // structural pass writes them, every pass their bounds.
+        for i in 0..NUM_JOINTS {
+            for side in [1.0, -1.0] {
+                let row = self.row;
+                if structural {
+                    let a = &mut self.qp.a[row];
+                    for j in 0..k {
+                        a[j * NUM_JOINTS + i] = ts;
+                    }
+                    self.row_values.slacks[row] = RowSlack::new(slack_joint, -side);
+                    let (node, joint) = ((k - 1) as u8, i as u8);
+                    self.row_values
+                        .set_kind(row, RowKind::Speed { node, joint });
+                }
+                set_one_sided(self.qp, row, side, cfg.speed_limit, node_theta_dot[i]);
+                self.row += 1;
+            }
+        }
+        // Joint limit rows: θ_k + Σ c(k−j) Δu_j within [lower, upper].
+        for i in cfg.limited_joints() {
+            for side in [1.0, -1.0] {
+                let row = self.row;
+                if structural {
+                    let a = &mut self.qp.a[row];
+                    for j in 0..k {
+                        a[j * NUM_JOINTS + i] = coeff(ts, k - j);
+                    }
+                    self.row_values.slacks[row] = RowSlack::new(slack_joint, -side);
+                    let (node, joint) = ((k - 1) as u8, i as u8);
+                    self.row_values
+                        .set_kind(row, RowKind::Angle { node, joint });
+                }
+                let bound = if side > 0.0 {
+                    cfg.joint_upper[i]
+                } else {
+                    -cfg.joint_lower[i]
+                };
+                set_one_sided(self.qp, row, side, bound, node_theta[i]);
+                self.row += 1;
+            }
+        }
+        for_each_obstacle(cfg, frames, |gradient, margin| {
+            self.cartesian_row(k, slack_cart, gradient, margin)
+        });
+        if cfg.min_manipulability > 0.0 {
+            let man = ur_manipulability(&cfg.dh, frames);
+            let sign = if man.det < 0.0 { -1.0 } else { 1.0 };
+            let margin = sign * man.det - cfg.min_manipulability;
+            self.cartesian_row(k, slack_cart, &(man.gradient * sign), margin);
+        }
+    }
+
+    /// A Cartesian row of node k: value + ∇valueᵀ δθ_k + s_cart ≥ bound, written as the
+    /// gradient's row through the angle changes and the bound −`margin`.
+    #[inline]
+    fn cartesian_row(&mut self, k: usize, slack: usize, gradient: &Joints, margin: f64) {
+        let row = self.row;
+        let gradient = if self.structural {
+            &Joints::repeat(1.0)
+        } else {
+            gradient
+        };
+        let a = &mut self.qp.a[row];
+        for j in 0..k {
+            let c = coeff(self.ts, k - j);
+            for i in 0..NUM_JOINTS {
+                a[j * NUM_JOINTS + i] = c * gradient[i];
+            }
+        }
+        if self.structural {
+            self.row_values.slacks[row] = RowSlack::new(slack, 1.0);
+            let node = (k - 1) as u8;
+            self.row_values.set_kind(row, RowKind::Cartesian { node });
+        }
+        self.row_values.set_gradient(row, gradient);
+        self.qp.lb_a[row] = -margin;
+        self.qp.ub_a[row] = f64::INFINITY;
+        self.row += 1;
+    }
+
+    /// The obstacle rows of one check inside the first interval, at time `t` into it with
+    /// forward kinematics `frames`: θ(t) = θ₀ + θ̇₀t + u₀t²/2 there, so a row reaches the
+    /// first node's inputs with coefficient t²/2, and shares node 1's Cartesian slack.
+    #[inline]
+    fn interval_rows(&mut self, cfg: &MpcConfig, t: f64, frames: &JointFrames) {
+        let c = 0.5 * t * t;
+        let slack_cart = 1;
+        for_each_obstacle(cfg, frames, |gradient, margin| {
+            let row = self.row;
+            let a = &mut self.qp.a[row];
+            for i in 0..NUM_JOINTS {
+                a[i] = if self.structural {
+                    1.0
+                } else {
+                    c * gradient[i]
+                };
+            }
+            if self.structural {
+                self.row_values.slacks[row] = RowSlack::new(slack_cart, 1.0);
+                self.row_values.set_kind(row, RowKind::Dense);
+            }
+            self.qp.lb_a[row] = -margin;
+            self.qp.ub_a[row] = f64::INFINITY;
+            self.row += 1;
+        });
+    }
+}
+
+/// Adds the pose terms to H's input block and to g, in Δu through the scalar
+/// coefficients. Block (j, l), j ≥ l, of the inputs of nodes j and l is
+/// Σ_{k>j} c(k−j) c(k−l) W_k; c is linear, c(k−l) = c(k−j) + Ts²(j−l), so the block is
+/// P_j + Ts²(j−l)·S_j with P_j = Σ_{k>j} c(k−j)² W_k and S_j = Σ_{k>j} c(k−j) W_k: two
+/// sums per node instead of one per block, all of positive multiples of the PSD W_k (no
+/// cancellation).
+#[inline]
+fn add_pose_cost<const N: usize, const M: usize>(
+    qp: &mut QpProblem<N, M>,
+    nodes: &[Node],
+    ts: f64,
+) {
+    let n = nodes.len();
+    for k in 1..=n {
+        let node = &nodes[k - 1];
+        for j in 0..k {
+            let cj = coeff(ts, k - j);
+            for i in 0..NUM_JOINTS {
+                qp.g[j * NUM_JOINTS + i] += cj * node.grad[i];
+            }
+        }
+    }
+    for j in 0..n {
+        let mut p = SMatrix::<f64, 6, 6>::zeros();
+        let mut s = SMatrix::<f64, 6, 6>::zeros();
+        for k in j + 1..=n {
+            let c = coeff(ts, k - j);
+            let w = &nodes[k - 1].w;
+            p += w * (c * c);
+            s += w * c;
+        }
+        for l in 0..=j {
+            let block = p + s * (ts * ts * (j - l) as f64);
+            for a in 0..NUM_JOINTS {
+                for b in 0..NUM_JOINTS {
+                    qp.h[j * NUM_JOINTS + a][l * NUM_JOINTS + b] = block[(a, b)];
+                    qp.h[l * NUM_JOINTS + b][j * NUM_JOINTS + a] = block[(a, b)];
+                }
+            }
+        }
+    }
+}
+
+/// Adds the joint speeds at the nodes and the inputs themselves to H and g, and sets the
+/// inputs' bounds (in Δu, around the plan).
+#[inline]
+fn add_speed_and_input_cost<const N: usize, const M: usize>(
+    qp: &mut QpProblem<N, M>,
+    cfg: &MpcConfig,
+    nodes: &[Node],
+    plan: &[Joints],
+) {
+    let n = nodes.len();
+    let ts = cfg.ts;
+    let wv = cfg.weight_speed;
+    let wu = cfg.weight_accel;
+    for j in 0..n {
+        let later_speed_sum = nodes[j..n]
+            .iter()
+            .fold(Joints::zeros(), |s, nd| s + nd.theta_dot);
+        for l in 0..n {
+            let count = (n - j.max(l)) as f64;
+            for i in 0..NUM_JOINTS {
+                qp.h[j * NUM_JOINTS + i][l * NUM_JOINTS + i] += wv * ts * ts * count;
+            }
+        }
+        for i in 0..NUM_JOINTS {
+            let v = j * NUM_JOINTS + i;
+            qp.h[v][v] += wu;
+            qp.g[v] += wv * ts * later_speed_sum[i] + wu * plan[j][i];
+            qp.lb[v] = -cfg.accel_limit - plan[j][i];
+            qp.ub[v] = cfg.accel_limit - plan[j][i];
+        }
+    }
+}
+
 /// Writes row `row`'s bounds for `side · (value + a·Δ) − s ≤ bound` (side +1: an upper
 /// limit; −1: a lower limit given as −lower).
 fn set_one_sided<const N: usize, const M: usize>(
-    qp: &mut crate::qp::QpProblem<N, M>,
+    qp: &mut QpProblem<N, M>,
     row: usize,
     side: f64,
     bound: f64,

@@ -22,6 +22,15 @@ pub const MAX_INTERVAL_CHECKS: usize = 4;
 pub const MAX_STEP_HALVINGS: u32 = 60;
 /// Most Type-2 obstacles.
 pub const MAX_ELLIPSOIDS: usize = 2;
+/// Most constraint rows per node.
+pub const MAX_ROWS_PER_NODE: usize = 24;
+/// Slack variables per node (joint group, Cartesian group).
+pub(crate) const SLACKS_PER_NODE: usize = 2;
+/// QP capacity: variables (inputs and slacks of the longest horizon).
+pub const QP_VARIABLES: usize = (NUM_JOINTS + SLACKS_PER_NODE) * MAX_HORIZON;
+/// QP capacity: rows (those of every node, and as many again for the checks inside the
+/// first interval).
+pub const QP_ROWS: usize = MAX_ROWS_PER_NODE * (MAX_HORIZON + 1);
 
 /// Everything that defines the MPC problem. [`MpcConfig::paper`] gives the case study.
 #[derive(Clone, Debug)]
@@ -103,8 +112,8 @@ pub struct MpcConfig {
 }
 
 impl MpcConfig {
-    /// The paper's UR5 case study (DESIGN §3): Ts = 0.1 s, N = 10, Q = diag(1×7, 10⁻³×6),
-    /// R = 10⁻³ I, |u| ≤ 5, |θ̇| ≤ 1.5, θ4 ∈ [−π, 0], θ5 ∈ [−2, 2], |det J| ≥ 10⁻⁹, the
+    /// The paper's UR5 case study (`docs/control-problem.md`): Ts = 0.1 s, N = 10,
+    /// Q = diag(1×7, 10⁻³×6), R = 10⁻³ I, |u| ≤ 5, |θ̇| ≤ 1.5, θ4 ∈ [−π, 0], θ5 ∈ [−2, 2], |det J| ≥ 10⁻⁹, the
     /// table z ≥ 0 with three 0.15 m test points, and the computer case's ellipsoid with
     /// three 0.20 m test points.
     pub fn paper() -> Self {
@@ -235,9 +244,9 @@ impl MpcConfig {
         if !points_ok {
             return Err(ConfigError::TestPoints);
         }
-        if self.rows_per_node() > super::MAX_ROWS_PER_NODE
+        if self.rows_per_node() > MAX_ROWS_PER_NODE
             || self.interval_checks > MAX_INTERVAL_CHECKS
-            || self.interval_checks * self.obstacle_rows() > super::MAX_ROWS_PER_NODE
+            || self.interval_checks * self.obstacle_rows() > MAX_ROWS_PER_NODE
         {
             return Err(ConfigError::TooManyConstraints);
         }

@@ -60,8 +60,11 @@ mod slacks;
 mod warm_start;
 
 pub use config::{
-    ConfigError, Forecast, MpcConfig, MAX_HORIZON, MAX_INTERVAL_CHECKS, MAX_STEP_HALVINGS,
+    ConfigError, Forecast, MpcConfig, MAX_HORIZON, MAX_INTERVAL_CHECKS, MAX_ROWS_PER_NODE,
+    MAX_STEP_HALVINGS, QP_ROWS, QP_VARIABLES,
 };
+
+use config::SLACKS_PER_NODE;
 
 use crate::forecast::Pose;
 use crate::kinematics::{Arm, JointFrames};
@@ -71,10 +74,6 @@ use nalgebra::SMatrix;
 use node_rows::NodeStateRows;
 use slacks::SlackSet;
 
-/// Most constraint rows per node.
-pub const MAX_ROWS_PER_NODE: usize = 24;
-/// Slack variables per node (joint group, Cartesian group).
-const SLACKS_PER_NODE: usize = 2;
 /// What a working-set change of the hard QP costs against the work budget
 /// ([`MpcConfig::qp_budget`]), counted in halves of the budget's unit: one unit.
 const HARD_CHANGE_HALVES: u32 = 2;
@@ -85,11 +84,6 @@ const HARD_CHANGE_HALVES: u32 = 2;
 /// its share of the solve. A QP with only some slacks costs less, so the budget stays a
 /// bound on time.
 const SOFT_CHANGE_HALVES: u32 = 3;
-/// QP capacity: variables (inputs and slacks of the longest horizon).
-pub const QP_VARIABLES: usize = (NUM_JOINTS + SLACKS_PER_NODE) * MAX_HORIZON;
-/// QP capacity: rows (those of every node, and as many again for the checks inside the
-/// first interval).
-pub const QP_ROWS: usize = MAX_ROWS_PER_NODE * (MAX_HORIZON + 1);
 
 /// The QP solver instantiation the MPC uses.
 pub type MpcQpSolver = QpSolver<QP_VARIABLES, QP_ROWS>;

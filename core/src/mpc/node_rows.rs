@@ -4,9 +4,8 @@
 //! the most violated row then costs a few products per row instead of one per input it
 //! reaches, and never reads the dense rows.
 
-use super::config::MAX_HORIZON;
+use super::config::{MAX_HORIZON, QP_ROWS, SLACKS_PER_NODE};
 use super::slacks::{RowSlack, SlackSet};
-use super::{QP_ROWS, SLACKS_PER_NODE};
 use crate::qp::RowValues;
 use crate::types::{Joints, NUM_JOINTS};
 

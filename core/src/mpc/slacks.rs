@@ -5,8 +5,7 @@
 //! that carries only a set of them has the inputs first and then the set's slacks in
 //! increasing order, the others fixed at zero and left out.
 
-use super::config::MAX_HORIZON;
-use super::SLACKS_PER_NODE;
+use super::config::{MAX_HORIZON, SLACKS_PER_NODE};
 use crate::qp::{ActiveConstraint, WorkingSet};
 
 const _: () = assert!(SLACKS_PER_NODE * MAX_HORIZON <= 32, "a SlackSet is 32 bits");

@@ -46,7 +46,7 @@ pub struct SpeedPlan {
 #[derive(Debug, thiserror::Error)]
 pub enum ControlError {
     /// The MPC ended the step with a status that gives no plan to follow.
-    #[error("controller failed: MPC {}", .0.as_str())]
+    #[error("controller failed: MPC {0}")]
     Mpc(MpcStatus),
     /// The forecast holds fewer poses than the controller's horizon.
     #[error("controller failed: forecast of {got} poses for a horizon of {needed}")]

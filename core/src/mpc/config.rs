@@ -113,9 +113,9 @@ pub struct MpcConfig {
 
 impl MpcConfig {
     /// The paper's UR5 case study (`docs/control-problem.md`): Ts = 0.1 s, N = 10,
-    /// Q = diag(1×7, 10⁻³×6), R = 10⁻³ I, |u| ≤ 5, |θ̇| ≤ 1.5, θ4 ∈ [−π, 0], θ5 ∈ [−2, 2], |det J| ≥ 10⁻⁹, the
-    /// table z ≥ 0 with three 0.15 m test points, and the computer case's ellipsoid with
-    /// three 0.20 m test points.
+    /// Q = diag(1×7, 10⁻³×6), R = 10⁻³ I, |u| ≤ 5, |θ̇| ≤ 1.5, θ4 ∈ [−π, 0], θ5 ∈ [−2, 2],
+    /// |det J| ≥ 10⁻⁹, the table z ≥ 0 with three 0.15 m test points, and the computer
+    /// case's ellipsoid with three 0.20 m test points.
     pub fn paper() -> Self {
         let mut joint_lower = Joints::repeat(f64::NEG_INFINITY);
         let mut joint_upper = Joints::repeat(f64::INFINITY);

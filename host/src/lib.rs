@@ -15,3 +15,4 @@ pub mod qp_run;
 pub mod rt;
 pub mod scenario;
 pub mod sim;
+pub mod sweep;

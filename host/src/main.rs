@@ -16,6 +16,7 @@ struct Cli {
 #[derive(Subcommand)]
 enum Command {
     Sim(cli::sim::SimArgs),
+    Sweep(cli::sweep::SweepArgs),
     Kin(cli::kin::KinArgs),
     Ellipsoid(cli::ellipsoid::EllipsoidArgs),
     /// Solve QPs from a JSON-lines file with the core QP solver.
@@ -35,6 +36,7 @@ fn main() -> ExitCode {
     let cli = Cli::parse();
     let result = match cli.command {
         Command::Sim(args) => cli::sim::run_cli(&args),
+        Command::Sweep(args) => cli::sweep::run(&args),
         Command::Kin(args) => cli::kin::run(&args, std::io::stdin().lock(), std::io::stdout()),
         Command::Ellipsoid(args) => cli::ellipsoid::run(&args, std::io::stdout()),
         Command::Qp(args) => cli::qp::run(args),

@@ -4,7 +4,7 @@
 use anyhow::{bail, Context, Result};
 use std::path::Path;
 use teleop_core::forecast::Pose;
-use teleop_core::kinematics::quaternion::{align_sign, quat_mul, Quat};
+use teleop_core::kinematics::quaternion::{align_sign, quat_mul, rotation_from_quat, Quat};
 use teleop_core::kinematics::Arm;
 use teleop_core::types::{Joints, Vec3};
 
@@ -137,6 +137,7 @@ const MAX_FIRST_TIME_S: f64 = 3600.0;
 /// A sampled pose trajectory (CSV `t,px,py,pz,qw,qx,qy,qz`), linearly interpolated in
 /// position and normalized-linearly in orientation; before the first and after the last
 /// sample it holds.
+#[derive(Clone, Debug)]
 pub struct SampledScenario {
     name: String,
     samples: Vec<(f64, Pose)>,
@@ -235,6 +236,36 @@ impl SampledScenario {
         }
         self.name = format!("mocap:{}", self.name);
         self
+    }
+}
+
+impl SampledScenario {
+    /// [`SampledScenario::mapped_from_shoulder`] for an operator facing `heading` (rad)
+    /// about the base z axis from the base x axis: the recording's frame (x the chest's
+    /// forward direction, z up) is turned by R = Rz(heading) before it is scaled and placed,
+    /// p = shoulder + scale · R · p_hand, and the orientation relative to the first frame
+    /// is turned with it, q = (R · q_hand · q₀⁻¹ · R⁻¹) · start. A heading of zero is
+    /// exactly `mapped_from_shoulder`.
+    pub fn mapped_with_heading(
+        self,
+        scale: f64,
+        shoulder: Vec3,
+        heading: f64,
+        start: &Quat,
+    ) -> Self {
+        if heading == 0.0 {
+            return self.mapped_from_shoulder(scale, shoulder, start);
+        }
+        let (s, c) = (0.5 * heading).sin_cos();
+        let turn = Quat::new(c, 0.0, 0.0, s);
+        let turn_back = Quat::new(c, 0.0, 0.0, -s);
+        let rotation = rotation_from_quat(&turn);
+        let mut turned = self;
+        for (_, pose) in &mut turned.samples {
+            pose.position = rotation * pose.position;
+            pose.orientation = quat_mul(&quat_mul(&turn, &pose.orientation), &turn_back);
+        }
+        turned.mapped_from_shoulder(scale, shoulder, start)
     }
 }
 

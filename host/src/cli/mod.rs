@@ -7,5 +7,6 @@ pub mod qp;
 pub mod robot;
 pub mod run;
 pub mod sim;
+pub mod sweep;
 pub mod tracker;
 pub mod tracker_link;

@@ -26,8 +26,8 @@ pub struct SimArgs {
     #[arg(long, default_value = "paper", value_name = "NAME|FILE.csv")]
     pub scenario: String,
     /// Recorded human motion instead (CSV `t,px,py,pz,qw,qx,qy,qz`, wrist relative to the
-    /// shoulder, as in the mocap data set), mapped onto the robot by --scale and --shoulder;
-    /// its orientation is taken relative to the first frame.
+    /// shoulder, as in the mocap data set), mapped onto the robot by --scale, --shoulder and
+    /// --heading; its orientation is taken relative to the first frame.
     #[arg(long, value_name = "FILE.csv", conflicts_with = "scenario")]
     pub mocap: Option<PathBuf>,
     /// Scale from the operator's arm to the robot (--mocap only; default 1.7).
@@ -37,6 +37,10 @@ pub struct SimArgs {
     /// paper's, the robot's shoulder raised by half of link 2.
     #[arg(long, value_name = "x,y,z", allow_hyphen_values = true)]
     pub shoulder: Option<String>,
+    /// Direction the operator faces (deg, mocap only): the angle about the base z axis from
+    /// the base x axis to the recording's forward direction. Default 0 (facing along x).
+    #[arg(long, value_name = "DEG", allow_hyphen_values = true)]
+    pub heading: Option<f64>,
     /// Simulated time (s), from one control step (0.1) to a day (86400). Default: the
     /// scenario's length (two cycles for `paper`).
     #[arg(long, value_name = "S")]
@@ -101,15 +105,20 @@ pub fn load_scenario(args: &SimArgs) -> Result<Box<dyn Scenario>> {
             }
             None => default_shoulder(),
         };
+        let heading = args.heading.unwrap_or(0.0);
+        if !(heading.is_finite() && heading.abs() <= 360.0) {
+            bail!("--heading must be an angle in degrees from -360 to 360");
+        }
         let clip = SampledScenario::from_csv(path)?;
-        return Ok(Box::new(clip.mapped_from_shoulder(
+        return Ok(Box::new(clip.mapped_with_heading(
             scale,
             shoulder,
+            heading.to_radians(),
             &start_pose().orientation,
         )));
     }
-    if args.scale.is_some() || args.shoulder.is_some() {
-        bail!("--scale and --shoulder map a recorded motion: they need --mocap");
+    if args.scale.is_some() || args.shoulder.is_some() || args.heading.is_some() {
+        bail!("--scale, --shoulder and --heading map a recorded motion: they need --mocap");
     }
     match args.scenario.as_str() {
         "paper" => Ok(Box::new(PaperScenario::new())),

@@ -8,6 +8,7 @@
 //! (default scales 1.5 1.6 1.7 1.8 1.9; 1.7 is `teleop sim`'s default).
 
 use anyhow::{Context, Result};
+use teleop_core::mpc::MpcStatus;
 use teleop_host::scenario::default_shoulder;
 use teleop_host::scenario::{start_pose, SampledScenario, Scenario, RECORDED_CLIPS};
 use teleop_host::sim::{run, SimOptions};
@@ -42,7 +43,7 @@ fn main() -> Result<()> {
             let result = run(
                 &scenario,
                 &options,
-                |r| cut += usize::from(r.status == "work_budget"),
+                |r| cut += usize::from(r.status == MpcStatus::WorkBudget),
                 &mut |_| {},
             )?;
             let s = &result.summary;

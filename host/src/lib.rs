@@ -1,6 +1,7 @@
-//! The std shell around `teleop-core`: command-line tools, I/O formats and (in later
-//! modules) the simulation, the UR interface and the tracker link. The shell never does
-//! optimization math; it moves typed values between the outside world and the core.
+//! The teleop application on top of the core and the UR and tracker crates: the command
+//! line (`cli`), the closed-loop simulation (`sim`, `sweep`), the live loop (`live`), the
+//! scenarios, logs, plots and QP files. It never does optimization maths; it moves typed
+//! values between the outside world and the core.
 #![warn(missing_docs)]
 
 pub mod cli;

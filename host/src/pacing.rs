@@ -5,13 +5,11 @@
 
 use std::time::{Duration, Instant};
 
-/// How long before a sample the live loop starts rehearsing it (`Controller::rehearse`) at a
+/// How long before a sample the live loop starts rehearsing it (its controller's `rehearse`) at a
 /// sample time `ts` (s): 5 ms, enough for a rehearsal of the slowest sample (its QP work is
 /// bounded; a cold one takes up to about 1.5 ms) after a sleep that overshoots by a
 /// millisecond or more. `None` (no rehearsal) when Ts is under 50 ms: the lead would then
 /// be a tenth of the period or more.
-///
-/// [`Controller::rehearse`]: crate::live::Controller::rehearse
 pub fn rehearsal_lead(ts: f64) -> Option<Duration> {
     (ts >= 0.05).then_some(Duration::from_millis(5))
 }

@@ -38,11 +38,37 @@ pub fn boxed_solver() -> Box<HostQpSolver> {
     Box::new(HostQpSolver::new())
 }
 
+/// How a `teleop qp` solve ended.
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub enum SolveStatus {
+    /// The solver ran, and ended so.
+    Solved(Status),
+    /// The problem exceeds the solver's capacity: it was not solved.
+    TooLarge,
+}
+
+impl SolveStatus {
+    /// The name in `teleop qp`'s output: the solver status's (`optimal`,
+    /// `iteration_limit`, `infeasible`, `numerical_failure`), or `too_large`.
+    pub fn as_str(self) -> &'static str {
+        match self {
+            SolveStatus::Solved(status) => status.as_str(),
+            SolveStatus::TooLarge => "too_large",
+        }
+    }
+}
+
+impl core::fmt::Display for SolveStatus {
+    fn fmt(&self, f: &mut core::fmt::Formatter<'_>) -> core::fmt::Result {
+        f.write_str(self.as_str())
+    }
+}
+
 /// What one `teleop qp` solve reports.
 #[derive(Clone, Debug)]
 pub struct SolveOutcome {
-    /// `optimal`, `iteration_limit`, `infeasible`, `numerical_failure` or `too_large`.
-    pub status: &'static str,
+    /// How the solve ended.
+    pub status: SolveStatus,
     /// The solution (or last iterate); empty when too large.
     pub x: Vec<f64>,
     /// Working-set changes of the (last) solve.
@@ -65,7 +91,7 @@ pub fn solve_record<const N: usize, const M: usize>(
 ) -> SolveOutcome {
     if rec.load_into(solver.problem_mut()).is_err() {
         return SolveOutcome {
-            status: "too_large",
+            status: SolveStatus::TooLarge,
             x: Vec::new(),
             iterations: 0,
             solve_us: 0.0,
@@ -82,7 +108,7 @@ pub fn solve_record<const N: usize, const M: usize>(
         best = best.min(start.elapsed().as_secs_f64() * 1e6);
     }
     SolveOutcome {
-        status: status.as_str(),
+        status: SolveStatus::Solved(status),
         x: solver.x().to_vec(),
         iterations: solver.iterations(),
         solve_us: best,

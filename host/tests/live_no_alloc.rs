@@ -16,7 +16,7 @@ use teleop_host::live::mpc_config::mpc_config;
 use teleop_host::live::mpc_controller::MpcController;
 use teleop_host::live::session_log::SessionLog;
 use teleop_host::live::tracker_source::{Calibration, TrackerPoseSource};
-use teleop_host::live::{LiveLoop, LoopOptions, Operator, Phase};
+use teleop_host::live::{LiveLoop, LoopOptions, Operator, Phase, RunStats};
 use teleop_host::scenario::{start_joints, start_pose};
 use teleop_tracker::wire::{self, Frame, HandPose, Status};
 use teleop_tracker_host::TrackerLink;
@@ -118,8 +118,19 @@ const WARM_UP_STEPS: u64 = 40;
 /// Samples counted.
 const COUNTED_STEPS: u64 = 200;
 
-#[test]
-fn the_live_loop_allocates_nothing_per_sample() {
+/// What a counted run left: the allocations of the loop's thread, the sizes of the first
+/// few, the session log and the loop's counters.
+struct Counted {
+    allocations: u64,
+    sizes: Vec<usize>,
+    log: String,
+    stats: RunStats,
+}
+
+/// The live loop with everything a real run has, against a new e-Series emulator, at
+/// Ts = 50 ms (the shortest sample time at which the loop still rehearses) with
+/// `deadline_fraction`: warmed up, then `COUNTED_STEPS` samples counted.
+fn counted_run(deadline_fraction: f64) -> Counted {
     let emulator = Emulator::start(EmulatorConfig {
         version: ControllerVersion::new(5, 9),
         ephemeral: true,
@@ -134,9 +145,9 @@ fn the_live_loop_allocates_nothing_per_sample() {
         rtde_port: ports.rtde.unwrap_or(1),
         ..ClientConfig::new("127.0.0.1")
     });
-    // Ts = 50 ms: the shortest sample time at which the loop still rehearses.
     let mut config = LiveConfig::default();
     config.control.ts = 0.05;
+    config.control.deadline_fraction = deadline_fraction;
     config.watchdog.speedj_hold = 3.0 * config.control.ts;
     config.validate().unwrap();
     let mpc = mpc_config(&config).unwrap();
@@ -146,7 +157,10 @@ fn the_live_loop_allocates_nothing_per_sample() {
         seq: 0,
     });
     let source = TrackerPoseSource::new(link, Calibration::new(&config.mapping));
-    let dir = std::env::temp_dir().join(format!("teleop-no-alloc-{}", std::process::id()));
+    let dir = std::env::temp_dir().join(format!(
+        "teleop-no-alloc-{}-{deadline_fraction}",
+        std::process::id()
+    ));
     std::fs::create_dir_all(&dir).unwrap();
     let log_path = dir.join("session.csv");
     let log = SessionLog::create(&log_path, &mpc).unwrap();
@@ -167,28 +181,51 @@ fn the_live_loop_allocates_nothing_per_sample() {
     live.run(Some(WARM_UP_STEPS));
     assert_eq!(live.phase(), Phase::Tracking, "{:?}", live.stats);
 
+    let before = ALLOCATIONS.load(Ordering::Relaxed);
     COUNTED.with(|c| c.set(true));
     let stats = live.run(Some(WARM_UP_STEPS + COUNTED_STEPS));
     COUNTED.with(|c| c.set(false));
-    let allocations = ALLOCATIONS.load(Ordering::Relaxed);
+    let allocations = ALLOCATIONS.load(Ordering::Relaxed) - before;
     let sizes: Vec<usize> = FIRST_SIZES
         .iter()
         .map(|s| s.load(Ordering::Relaxed))
+        .skip(before as usize)
         .take(allocations as usize)
         .collect();
-
-    // The samples were real ones: tracking, the MPC's commands sent, the arm moving.
     assert_eq!(live.phase(), Phase::Tracking, "{stats:?}");
-    let text = std::fs::read_to_string(&log_path).unwrap();
-    let names: Vec<&str> = text.lines().next().unwrap().split(',').collect();
+    drop(live);
+    let log = std::fs::read_to_string(&log_path).unwrap();
+    let _ = std::fs::remove_dir_all(&dir);
+    Counted {
+        allocations,
+        sizes,
+        log,
+        stats,
+    }
+}
+
+/// The rows of `log` in the tracking phase that sent a command, split into fields.
+fn tracking_rows(log: &str) -> (Vec<&str>, Vec<Vec<&str>>) {
+    let names: Vec<&str> = log.lines().next().unwrap().split(',').collect();
     let col = |name: &str| names.iter().position(|n| *n == name).unwrap();
-    let (phase, cmd2, status) = (col("phase"), col("cmd2"), col("status"));
-    let tracked: Vec<Vec<&str>> = text
+    let (phase, cmd2) = (col("phase"), col("cmd2"));
+    let rows = log
         .lines()
         .skip(1)
         .map(|l| l.split(',').collect::<Vec<_>>())
         .filter(|f| f.get(phase) == Some(&"tracking") && !f[cmd2].is_empty())
         .collect();
+    (names, rows)
+}
+
+// Both cases in one test: the counter is shared by the whole process.
+#[test]
+fn the_live_loop_allocates_nothing_per_sample() {
+    // The samples were real ones: tracking, the MPC's commands sent, the arm moving.
+    let run = counted_run(LiveConfig::default().control.deadline_fraction);
+    let (names, tracked) = tracking_rows(&run.log);
+    let col = |name: &str| names.iter().position(|n| *n == name).unwrap();
+    let (cmd2, status) = (col("cmd2"), col("status"));
     assert!(
         tracked.len() as u64 >= COUNTED_STEPS,
         "{} tracking rows with a command",
@@ -200,11 +237,29 @@ fn the_live_loop_allocates_nothing_per_sample() {
         .map(|f| f[cmd2].parse::<f64>().unwrap().abs())
         .fold(0.0, f64::max);
     assert!(moved > 0.01, "largest commanded speed of joint 2: {moved}");
-    let _ = std::fs::remove_dir_all(&dir);
-
     assert_eq!(
-        allocations, 0,
-        "{allocations} allocations on the loop's thread over {COUNTED_STEPS} samples \
-         (first sizes: {sizes:?}); {stats:?}"
+        run.allocations, 0,
+        "{} allocations on the loop's thread over {COUNTED_STEPS} samples \
+         (first sizes: {:?}); {:?}",
+        run.allocations, run.sizes, run.stats
+    );
+
+    // A controller late at every sample: an event (log line and session-log row) every
+    // sample, and still no allocation once the first event has been written.
+    let late = counted_run(1e-9);
+    let misses = late.log.matches("deadline miss").count() as u64;
+    assert!(
+        misses >= WARM_UP_STEPS + COUNTED_STEPS - 5,
+        "{misses} deadline misses logged"
+    );
+    assert!(
+        late.stats.deadline_misses >= COUNTED_STEPS,
+        "{:?}",
+        late.stats
+    );
+    assert_eq!(
+        late.allocations, 0,
+        "{} allocations over {COUNTED_STEPS} late samples (first sizes: {:?}); {:?}",
+        late.allocations, late.sizes, late.stats
     );
 }

@@ -3,7 +3,7 @@
 //! moving plant; the SQP's QPs against Clarabel; and the SQP's convergence to a KKT point.
 
 use teleop_core::forecast::{HandPredictor, LinearExtrapolation, Pose};
-use teleop_core::mpc::{Mpc, MpcConfig, RobotState, MAX_HORIZON};
+use teleop_core::mpc::{Mpc, MpcConfig, MpcStatus, RobotState, MAX_HORIZON};
 use teleop_host::qp_format::record_of;
 use teleop_host::qp_format::QpRecord;
 use teleop_host::scenario::default_shoulder;
@@ -528,7 +528,7 @@ fn the_work_budget_bounds_every_sample() {
         &options,
         |r| {
             most = most.max(r.qp_work);
-            cut += usize::from(r.status == "work_budget");
+            cut += usize::from(r.status == MpcStatus::WorkBudget);
             // Hard-QP changes count once, soft-QP changes 1.5 times.
             assert!(
                 r.qp_iterations <= r.qp_work,

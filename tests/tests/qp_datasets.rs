@@ -6,7 +6,9 @@
 use std::path::PathBuf;
 use teleop_core::qp::{Settings, Status};
 use teleop_host::qp_format::{read_file, QpRecord};
-use teleop_host::qp_run::{boxed_solver, solve_record, with_large_stack, HostWorkingSet};
+use teleop_host::qp_run::{
+    boxed_solver, solve_record, with_large_stack, HostWorkingSet, SolveStatus,
+};
 use teleop_tests::{repo_root, shared_data};
 
 fn data(name: &str) -> PathBuf {
@@ -26,10 +28,10 @@ fn solve_all(recs: Vec<QpRecord>, warm: bool) -> Vec<(String, &'static str, f64,
         let mut out = Vec::new();
         for rec in &recs {
             let o = solve_record(&mut *solver, rec, &settings, ws.as_ref(), 1);
-            if warm && o.status != "too_large" {
+            if warm && o.status != SolveStatus::TooLarge {
                 ws = Some(solver.working_set().clone());
             }
-            if o.status == "optimal" {
+            if o.status == SolveStatus::Solved(Status::Optimal) {
                 let kkt = solver.kkt_residuals();
                 let scale = rec
                     .h
@@ -46,7 +48,7 @@ fn solve_all(recs: Vec<QpRecord>, warm: bool) -> Vec<(String, &'static str, f64,
             }
             out.push((
                 rec.name.clone().unwrap_or_default(),
-                o.status,
+                o.status.as_str(),
                 o.objective,
                 o.iterations,
                 o.x,
@@ -237,10 +239,15 @@ fn an_infeasibility_found_from_a_foreign_warm_start_is_confirmed_cold() {
         let mut solver = boxed_solver();
         let settings = Settings::default();
         let first = solve_record(&mut *solver, &blend, &settings, None, 1);
-        assert_eq!(first.status, "optimal");
+        assert_eq!(first.status, SolveStatus::Solved(Status::Optimal));
         let ws: HostWorkingSet = solver.working_set().clone();
         let o = solve_record(&mut *solver, &boei2, &settings, Some(&ws), 1);
-        assert_eq!(o.status, "optimal", "after {} iterations", o.iterations);
+        assert_eq!(
+            o.status,
+            SolveStatus::Solved(Status::Optimal),
+            "after {} iterations",
+            o.iterations
+        );
         assert!(
             relative(o.objective, reference) <= 1e-6,
             "{} vs {reference}",

@@ -104,7 +104,7 @@ impl TrackerLink {
         }
     }
 
-    /// The newest pose and its age, or `None` before the first frame.
+    /// The newest pose and when it arrived, or `None` before the first frame.
     pub fn latest(&self) -> Option<TrackedPose> {
         let s = lock(&self.shared.0);
         s.latest

@@ -140,9 +140,13 @@ impl Emulator {
         self.shared.world().latency = latency;
     }
 
-    /// Sets the injected packet loss (0–1).
+    /// Sets the injected packet loss (0–1); a value out of range (or not a number) is
+    /// refused with a warning and the loss stays as it was.
     pub fn set_loss(&self, loss: f64) {
-        self.shared.world().loss = loss.clamp(0.0, 1.0);
+        match Faults::loss_fraction(loss) {
+            Some(p) => self.shared.world().loss = p,
+            None => log::warn!("emulator: packet loss {loss} refused (not from 0 to 1)"),
+        }
     }
 
     /// True once every thread has stopped.

@@ -177,7 +177,7 @@ fn realtime_writer(conn: &Conn, w: &Mutex<TcpStream>) -> std::io::Result<()> {
 
 fn sample(world: &World, generation: Generation) -> RealtimeSample {
     RealtimeSample {
-        state: world.robot_state(generation),
+        state: world.arm_state(generation),
         q_target: world.plant.q(),
         qd_target: world.qd_target,
         speed_scaling: 1.0,
@@ -195,7 +195,7 @@ fn primary_writer(conn: &Conn, w: &Mutex<TcpStream>, is_primary: bool) -> std::i
     while conn.alive() {
         let (msgs, latency) = {
             let world = conn.shared.world();
-            let s = world.robot_state(generation);
+            let s = world.arm_state(generation);
             let mode = RobotModeData {
                 timestamp: t_us(conn),
                 real_robot_connected: true,
@@ -433,7 +433,7 @@ fn rtde_writer(
 /// The value a controller reports for RTDE output `name` (modelled ones from the
 /// simulation, the rest plausible constants).
 fn rtde_value(name: &str, world: &World, generation: Generation) -> RtdeValue {
-    let s = world.robot_state(generation);
+    let s = world.arm_state(generation);
     let v6 = |j: teleop_core::types::Joints| RtdeValue::Vector(j.iter().copied().collect());
     match name {
         "timestamp" => RtdeValue::Double(s.time),
@@ -569,7 +569,7 @@ fn dashboard_reply(conn: &Conn, line: &str) -> String {
 
 fn robot_mode_name(world: &World, generation: Generation) -> &'static str {
     use teleop_ur::RobotMode::*;
-    match world.robot_state(generation).robot_mode {
+    match world.arm_state(generation).robot_mode {
         Running => "RUNNING",
         SecurityStopped => "SECURITY_STOPPED",
         Idle => "IDLE",

@@ -79,7 +79,7 @@ impl World {
     }
 
     /// The state as the controller reports it.
-    pub fn robot_state(&self, generation: Generation) -> ArmState {
+    pub fn arm_state(&self, generation: Generation) -> ArmState {
         ArmState {
             time: self.time,
             theta: self.plant.q(),

@@ -128,8 +128,11 @@ fn a_command_too_long_for_a_script_line_is_refused_before_sending() {
         ),
         "{err:?}"
     );
-    let source = std::error::Error::source(&err).expect("the wire error is the source");
-    assert_eq!(source.to_string(), err.to_string());
+    // The wire error speaks for itself: its text, said once.
+    assert_eq!(
+        err.to_string(),
+        WireError::LineTooLong { what: "speedj" }.to_string()
+    );
     let s = stream(&mut c, Joints::repeat(0.3), 0.5);
     assert!(
         (s.theta_dot - Joints::repeat(0.3)).amax() < 1e-3,

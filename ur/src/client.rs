@@ -19,13 +19,13 @@ use std::time::{Duration, Instant};
 use teleop_core::types::Joints;
 
 /// What goes wrong in a session with a controller: the error of [`UrClient`]. A packet the
-/// client could not read is [`SessionError::Wire`], with the parser's [`WireError`] as its
-/// message and its [`source`](std::error::Error::source).
+/// client could not read is [`SessionError::Wire`], which says the parser's [`WireError`]
+/// as its own message (and so claims no source that would repeat it).
 #[derive(Debug, thiserror::Error)]
 pub enum SessionError {
     /// A packet from the controller (or a script line for it) that its format does not
     /// allow.
-    #[error("{0}")]
+    #[error(transparent)]
     Wire(#[from] WireError),
     /// The controller refused an RTDE request (the protocol version, or starting the
     /// stream).
@@ -242,7 +242,7 @@ impl UrClient {
                         .next(primary::split_message)
                         .and_then(|m| Ok(primary::parse(&m, Some(generation))?))
                     {
-                        Ok(PrimaryMessage::ArmState { mode: Some(m), .. }) => {
+                        Ok(PrimaryMessage::RobotState { mode: Some(m), .. }) => {
                             let mut l = latest.lock().unwrap_or_else(|e| e.into_inner());
                             l.protective_stopped = m.protective_stopped;
                             l.emergency_stopped = m.emergency_stopped;
@@ -648,17 +648,21 @@ mod tests {
         );
     }
 
+    /// A wire error inside a session error is said once: its own text, and no source that
+    /// would repeat it in an error chain (`{:#}`); it stays reachable by matching.
     #[test]
-    fn a_wire_error_is_the_message_and_the_source() {
+    fn a_wire_error_speaks_for_itself() {
         let wire = WireError::InvalidLength(-1);
         let text = wire.to_string();
         let e = SessionError::from(wire);
         assert_eq!(e.to_string(), text);
-        let source = e.source().expect("a source");
+        assert!(e.source().is_none());
         assert!(matches!(
-            source.downcast_ref::<WireError>(),
-            Some(WireError::InvalidLength(-1))
+            e,
+            SessionError::Wire(WireError::InvalidLength(-1))
         ));
+        let chain = format!("{:#}", anyhow::Error::from(e));
+        assert_eq!(chain, text);
         assert!(SessionError::Closed.source().is_none());
     }
 }

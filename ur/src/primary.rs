@@ -86,7 +86,7 @@ pub enum PrimaryMessage {
         project: String,
     },
     /// A robot state message (the sub-packages this client reads, if present).
-    ArmState {
+    RobotState {
         /// Robot mode data.
         mode: Option<RobotModeData>,
         /// Joint data.
@@ -235,7 +235,7 @@ fn parse_state(
             _ => {}
         }
     }
-    Ok(PrimaryMessage::ArmState { mode, joints })
+    Ok(PrimaryMessage::RobotState { mode, joints })
 }
 
 /// Encodes the version message (emulator side).
@@ -398,7 +398,7 @@ mod tests {
             // Inferring the generation from the length gives the same answer.
             for g in [Some(v.generation().unwrap()), None] {
                 match parse(&m, g).unwrap() {
-                    PrimaryMessage::ArmState {
+                    PrimaryMessage::RobotState {
                         mode: Some(md),
                         joints: Some(j),
                     } => {

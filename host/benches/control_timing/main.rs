@@ -37,6 +37,7 @@
 mod args;
 mod empty_loop;
 mod helpers;
+mod limits;
 mod report;
 mod runs;
 mod stress;
@@ -44,14 +45,8 @@ mod watcher;
 
 use args::Args;
 use helpers::Helpers;
+use limits::CONTROL_CPU;
 use teleop_host::rt::make_current_thread_realtime;
-
-/// The CPU the control thread is pinned to (the stress load takes CPU 1).
-const CONTROL_CPU: usize = 0;
-
-/// A control step longer than this (µs) is counted and listed with what happened
-/// meanwhile.
-const LONG_STEP_US: f64 = 2000.0;
 
 /// Parses the command line, starts the helpers on CPU 1, runs the empty loop or the
 /// scenarios on the control thread, stops the helpers and prints what was measured.

@@ -4,10 +4,10 @@
 
 use crate::args::Args;
 use crate::empty_loop::{Gaps, GAP_CLASSES_US};
+use crate::limits::LONG_STEP_US;
 use crate::runs::Run;
 use crate::stress::{Stall, STALL_MIN};
 use crate::watcher::LongStep;
-use crate::LONG_STEP_US;
 use teleop_host::pacing::Pacing;
 use teleop_host::rt::RtStatus;
 use teleop_host::scenario::Scenario;

@@ -4,8 +4,8 @@
 
 use crate::args::Args;
 use crate::helpers::Helpers;
+use crate::limits::CONTROL_CPU;
 use crate::watcher::{steal_share, LongStep};
-use crate::CONTROL_CPU;
 use std::time::{Duration, Instant};
 use teleop_host::pacing::Pacing;
 use teleop_host::rt::steal_ticks;

@@ -2,8 +2,8 @@
 //! `/proc/softirqs` from CPU 1, and what the helpers there saw during each long control
 //! step (the stress thread's stalls, the interrupts); and the hypervisor's steal share.
 
+use crate::limits::LONG_STEP_US;
 use crate::stress::Stall;
-use crate::LONG_STEP_US;
 use std::sync::atomic::{AtomicBool, Ordering};
 use std::sync::{Arc, Mutex};
 use std::time::{Duration, Instant};

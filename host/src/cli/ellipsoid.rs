@@ -73,8 +73,7 @@ pub fn run(args: &EllipsoidArgs, mut output: impl Write) -> Result<()> {
             );
         }
         inflated_ellipsoid(&vertices, args.radius)
-    }
-    .map_err(|e| anyhow::anyhow!("{e}"))?;
+    }?;
     let c = ellipsoid.center();
     let m = ellipsoid.shape();
     let rows: Vec<[f64; 3]> = (0..3).map(|r| [m[(r, 0)], m[(r, 1)], m[(r, 2)]]).collect();

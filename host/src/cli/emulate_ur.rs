@@ -129,7 +129,7 @@ pub fn run(args: EmulateUrArgs) -> anyhow::Result<()> {
                         w.time,
                         f(&w.plant.q()),
                         f(&w.plant.qd()),
-                        w.robot_state(version.generation().unwrap_or(teleop_ur::Generation::Cb3))
+                        w.arm_state(version.generation().unwrap_or(teleop_ur::Generation::Cb3))
                             .safety_mode
                             .code()
                     )

@@ -2,7 +2,7 @@
 //! print one JSON result line per QP (the format: `docs/file-formats.md`).
 
 use crate::qp_format;
-use crate::qp_run::{boxed_solver, solve_record, with_large_stack, HostWorkingSet};
+use crate::qp_run::{boxed_solver, solve_record, with_large_stack, HostWorkingSet, SolveStatus};
 use anyhow::{Context, Result};
 use clap::Args;
 use serde_json::{Map, Value};
@@ -63,7 +63,7 @@ fn run_on_this_thread(args: &QpArgs) -> Result<()> {
         let rec = qp_format::parse_line(&line)
             .with_context(|| format!("{}: line {}", args.file.display(), k + 1))?;
         let outcome = solve_record(&mut *solver, &rec, &settings, warm.as_ref(), args.repeat);
-        if args.warm && outcome.status != "too_large" {
+        if args.warm && outcome.status != SolveStatus::TooLarge {
             warm = Some(solver.working_set().clone());
         }
         let mut o = Map::new();
@@ -71,7 +71,7 @@ fn run_on_this_thread(args: &QpArgs) -> Result<()> {
             o.insert("name".into(), Value::from(name.clone()));
         }
         o.insert("x".into(), Value::from(outcome.x));
-        o.insert("status".into(), Value::from(outcome.status));
+        o.insert("status".into(), Value::from(outcome.status.as_str()));
         o.insert("iterations".into(), Value::from(outcome.iterations));
         o.insert("solve_us".into(), Value::from(outcome.solve_us));
         let obj = if outcome.objective.is_finite() {

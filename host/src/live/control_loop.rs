@@ -105,6 +105,9 @@ pub struct LiveLoop<C, P, F, R> {
     horizon: usize,
     start: Instant,
     had_state: bool,
+    /// The text of the last event made from a format, kept so that its storage is reused:
+    /// a fault that repeats every sample (a controller late every time) allocates once.
+    event_text: String,
     /// Counters.
     pub stats: RunStats,
 }
@@ -142,6 +145,7 @@ impl<C: Controller, P: PoseSource, F: Forecaster, R: RobotLink> LiveLoop<C, P, F
             horizon,
             start: Instant::now(),
             had_state: false,
+            event_text: String::new(),
             stats: RunStats::default(),
         }
     }
@@ -161,6 +165,17 @@ impl<C: Controller, P: PoseSource, F: Forecaster, R: RobotLink> LiveLoop<C, P, F
         if let Some(l) = &mut self.log {
             l.event(self.start.elapsed().as_secs_f64(), self.phase.name(), what);
         }
+    }
+
+    /// [`Self::event`] with the text of `args`, written into storage the loop keeps.
+    fn event_fmt(&mut self, args: std::fmt::Arguments) {
+        use std::fmt::Write as _;
+        let mut text = std::mem::take(&mut self.event_text);
+        text.clear();
+        // Writing into a String cannot fail.
+        let _ = text.write_fmt(args);
+        self.event(&text);
+        self.event_text = text;
     }
 
     fn set_phase(&mut self, p: Phase, why: &str) {
@@ -336,11 +351,11 @@ impl<C: Controller, P: PoseSource, F: Forecaster, R: RobotLink> LiveLoop<C, P, F
                 self.stats.deadline_misses += 1;
                 let fb = self.fallback.take().unwrap_or(plan.now);
                 self.fallback = Some(plan.next);
-                self.event(&format!("deadline miss: controller took {:.1} ms (budget {:.1} ms); sent the previous plan's next input", solve * 1e3, budget * 1e3));
+                self.event_fmt(format_args!("deadline miss: controller took {:.1} ms (budget {:.1} ms); sent the previous plan's next input", solve * 1e3, budget * 1e3));
                 fb
             }
             Err(e) => {
-                self.event(&format!("{e}: sent the previous plan's next input"));
+                self.event_fmt(format_args!("{e}: sent the previous plan's next input"));
                 self.fallback.take().unwrap_or(Joints::zeros())
             }
         };
@@ -373,7 +388,7 @@ impl<C: Controller, P: PoseSource, F: Forecaster, R: RobotLink> LiveLoop<C, P, F
                 .robot
                 .speedj(clamped, accel, self.config.watchdog.speedj_hold)
             {
-                self.event(&format!("speedj not sent: {e}"));
+                self.event_fmt(format_args!("speedj not sent: {e}"));
             }
         }
         clamped

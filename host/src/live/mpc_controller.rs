@@ -8,7 +8,7 @@ use teleop_core::forecast::Pose;
 use teleop_core::mpc::{Mpc, MpcConfig, RobotState, StepReport};
 use teleop_ur::ArmState;
 
-/// The core MPC as a live-loop controller (boxed: the MPC's fixed storage is ~0.5 MB).
+/// The core MPC as a live-loop controller (boxed: the MPC's fixed storage is about 0.6 MB).
 pub struct MpcController {
     mpc: Box<Mpc>,
     last: Option<StepReport>,

@@ -173,13 +173,22 @@ impl SessionLog {
     }
 
     /// Appends an event row (a fault, a phase change).
+    ///
+    /// Quotes and line ends in `what` become spaces, so that it stays one quoted field.
+    /// Allocates nothing.
     pub fn event(&mut self, t: f64, phase: &str, what: &str) {
-        let what = what.replace(['"', '\n'], " ");
         let empty = self.columns - 1 - LIVE_COLUMNS.len();
         self.write_line(|w| {
             write!(w, "{t:.3}")?;
             (0..empty).try_for_each(|_| w.write_all(b","))?;
-            write!(w, ",{phase},,,,,,,\"{what}\"")
+            write!(w, ",{phase},,,,,,,\"")?;
+            for (i, part) in what.split(['"', '\n']).enumerate() {
+                if i > 0 {
+                    w.write_all(b" ")?;
+                }
+                w.write_all(part.as_bytes())?;
+            }
+            w.write_all(b"\"")
         });
     }
 

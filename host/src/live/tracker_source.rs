@@ -63,8 +63,9 @@ impl Calibration {
     }
 
     /// The hand pose `position` (m) and `orientation` (w, x, y, z), both in the shoulder
-    /// frame, in the robot base frame (the quaternion normalized here, once). Non-finite or
-    /// zero quaternions are rejected.
+    /// frame, in the robot base frame. The tracker's quaternion is normalized here, once; the
+    /// products with the unit calibration quaternions keep it a unit quaternion to rounding.
+    /// Non-finite or zero quaternions are rejected.
     pub fn map(&mut self, position: [f64; 3], orientation: [f64; 4]) -> Option<Pose> {
         let q = Quat::new(
             orientation[0],

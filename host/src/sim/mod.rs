@@ -54,7 +54,7 @@ pub fn run(
     on_qp: &mut dyn FnMut(&MpcQpSolver),
 ) -> anyhow::Result<SimResult> {
     let cfg = options.mpc.clone();
-    let mut mpc = Box::new(Mpc::new(cfg.clone()).map_err(|e| anyhow::anyhow!("{e}"))?);
+    let mut mpc = Box::new(Mpc::new(cfg.clone())?);
     let arm = *mpc.arm();
     let ts = cfg.ts;
     let steps = (options.duration / ts).round().max(0.0) as usize;

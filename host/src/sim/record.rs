@@ -8,7 +8,7 @@ use serde::Serialize;
 use std::io::{BufWriter, Write};
 use std::path::Path;
 use teleop_core::forecast::Pose;
-use teleop_core::mpc::{RobotState, StepReport};
+use teleop_core::mpc::{MpcStatus, RobotState, StepReport};
 
 /// One control step of the log.
 #[derive(Clone, Debug, Serialize)]
@@ -52,7 +52,8 @@ pub struct StepRecord {
     /// change counts 1.5). Not in `log.csv`.
     pub qp_work: u32,
     /// How the optimization ended.
-    pub status: &'static str,
+    #[serde(serialize_with = "status_name")]
+    pub status: MpcStatus,
 }
 
 impl StepRecord {
@@ -87,7 +88,7 @@ impl StepRecord {
             sqp_iterations: report.sqp_iterations,
             qp_iterations: report.qp_iterations,
             qp_work: report.qp_work,
-            status: report.status.as_str(),
+            status: report.status,
         }
     }
 
@@ -110,7 +111,7 @@ impl StepRecord {
             solve_us: Some(self.solve_us),
             sqp_iterations: Some(self.sqp_iterations),
             qp_iterations: Some(self.qp_iterations),
-            status: Some(self.status),
+            status: Some(self.status.as_str()),
         }
     }
 }
@@ -136,4 +137,9 @@ pub fn write_log(path: &Path, log: &[StepRecord]) -> anyhow::Result<()> {
 fn pose_array(p: &Pose) -> [f64; 7] {
     let (x, q) = (p.position, p.orientation);
     [x[0], x[1], x[2], q[0], q[1], q[2], q[3]]
+}
+
+/// Serializes a status by its log name.
+fn status_name<S: serde::Serializer>(status: &MpcStatus, s: S) -> Result<S::Ok, S::Error> {
+    s.serialize_str(status.as_str())
 }

@@ -35,10 +35,10 @@ const EARLY_START_MAX: Duration = Duration::from_micros(500);
 /// `next`).
 ///
 /// Why it does not wait out the rest: whatever the control thread does between a
-/// rehearsal and the sample costs the sample its warm caches and predictors. On a virtual
-/// machine, with every step timed both paced and back to back (`control_timing --
-/// --alternate`), a paced step took 1.8 times its time back to back after a plain sleep,
-/// and 1.03–1.04 times with these rehearsals.
+/// rehearsal and the sample costs the sample its warm caches and predictors. How much a
+/// paced step then costs against the same step back to back, with and without the
+/// rehearsals, is what `control_timing -- --alternate [--rehearse]` measures (method and
+/// findings in `bench/README.md`).
 ///
 /// Each yield lets the UR client's reader threads, which share the control thread's CPU
 /// and real-time priority, deliver the robot's state; a rehearsal holds them off for its

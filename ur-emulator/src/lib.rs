@@ -35,10 +35,22 @@ pub struct Emulator {
 impl Emulator {
     /// Binds every port and starts the physics and server threads.
     pub fn start(config: EmulatorConfig) -> std::io::Result<Self> {
+        let invalid = |e: String| std::io::Error::new(std::io::ErrorKind::InvalidInput, e);
         config
             .version
             .generation()
-            .map_err(|e| std::io::Error::new(std::io::ErrorKind::InvalidInput, e.to_string()))?;
+            .map_err(|e| invalid(e.to_string()))?;
+        let faults = &config.faults;
+        let latency_ms = faults.latency.as_secs_f64() * 1000.0;
+        if Faults::latency_from_ms(latency_ms).is_none()
+            || Faults::loss_fraction(faults.loss).is_none()
+        {
+            return Err(invalid(format!(
+                "injected faults out of range: latency {latency_ms} ms (0 to {MAX_LATENCY_MS}), \
+                 loss {} (0 to 1)",
+                faults.loss
+            )));
+        }
         let bind = |std: u16| -> std::io::Result<TcpListener> {
             let port = if config.ephemeral {
                 0

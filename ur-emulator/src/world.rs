@@ -59,7 +59,8 @@ impl World {
             speed_until: None,
             program_running: false,
             latency: config.faults.latency,
-            loss: config.faults.loss.clamp(0.0, 1.0),
+            // In range: Emulator::start checked it.
+            loss: config.faults.loss,
             pending: Vec::new(),
             scripts_ok: 0,
             script_errors: Vec::new(),

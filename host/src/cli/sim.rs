@@ -92,6 +92,18 @@ fn sim_arm(args: &SimArgs) -> Result<SimArm> {
 /// Longest `--duration` (s): a day of simulated time.
 const MAX_DURATION_S: f64 = 86_400.0;
 
+/// `--duration d` if it lies from one control step `ts` to a day (s), or why not.
+pub(crate) fn checked_duration(d: f64, ts: f64) -> Result<f64> {
+    if d.is_finite() && (ts..=MAX_DURATION_S).contains(&d) {
+        Ok(d)
+    } else {
+        bail!(
+            "--duration must be a number of seconds from one control step ({ts}) to a day \
+             ({MAX_DURATION_S})"
+        )
+    }
+}
+
 /// The scenario the arguments ask for.
 pub fn load_scenario(args: &SimArgs) -> Result<Box<dyn Scenario>> {
     if let Some(path) = &args.mocap {
@@ -133,11 +145,7 @@ pub fn run_cli(args: &SimArgs) -> Result<()> {
     let mut options = SimOptions::default();
     let ts = options.mpc.ts;
     let duration = match args.duration {
-        Some(d) if d.is_finite() && (ts..=MAX_DURATION_S).contains(&d) => d,
-        Some(_) => bail!(
-            "--duration must be a number of seconds from one control step ({ts}) to a day \
-             ({MAX_DURATION_S})"
-        ),
+        Some(d) => checked_duration(d, ts)?,
         None => {
             let d = scenario.duration();
             if !(d.is_finite() && (ts..=MAX_DURATION_S).contains(&d)) {

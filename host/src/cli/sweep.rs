@@ -75,12 +75,10 @@ pub fn run(args: &SweepArgs) -> Result<()> {
         bail!("--placements must be from 1 to {MAX_PLACEMENTS}");
     }
     let ts = crate::sim::SimOptions::default().mpc.ts;
-    if args
+    let duration = args
         .duration
-        .is_some_and(|d| !(d.is_finite() && (ts..=86_400.0).contains(&d)))
-    {
-        bail!("--duration must be a number of seconds from one control step ({ts}) to a day");
-    }
+        .map(|d| crate::cli::sim::checked_duration(d, ts))
+        .transpose()?;
     let threads = match args.threads {
         Some(0) => bail!("--threads must be 1 or more"),
         Some(n) => n,
@@ -96,7 +94,7 @@ pub fn run(args: &SweepArgs) -> Result<()> {
     let options = SweepOptions {
         clips,
         placements: placements(args.placements, args.seed),
-        duration: args.duration,
+        duration,
         threads,
     };
     let total = options.clips.len() * options.placements.len();

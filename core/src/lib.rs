@@ -10,10 +10,12 @@
 #![warn(missing_docs)]
 
 pub mod forecast;
+pub mod guard;
 pub mod kinematics;
 mod math;
 pub mod mpc;
 pub mod obstacles;
 pub mod qp;
+pub mod servo;
 pub mod test_points;
 pub mod types;

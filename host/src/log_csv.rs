@@ -2,7 +2,7 @@
 //! live run's session log, so that a live run can be plotted like a simulation. Columns: `t`, `ref_px..ref_qz`, `ee_px..ee_qz`, `theta1..6`,
 //! `theta_dot1..6`, `u1..6`, `plant_accel_max`, `z_p1..`, `delta_p1..`, `ref_z`,
 //! `ref_delta`, `det_j`, `slack`, `solve_us`, `sqp_iterations`, `qp_iterations`,
-//! `status`; a value that does not exist for a row is an empty field.
+//! `status`, `guard`; a value that does not exist for a row is an empty field.
 
 use std::io::{self, Write};
 
@@ -29,6 +29,7 @@ pub fn header(type1: usize, type2: usize) -> Vec<String> {
         "sqp_iterations",
         "qp_iterations",
         "status",
+        "guard",
     ] {
         h.push(c.into());
     }
@@ -72,6 +73,9 @@ pub struct LogRow<'a> {
     pub qp_iterations: Option<u32>,
     /// Optimization status.
     pub status: Option<&'a str>,
+    /// What the command guard did to the step's command
+    /// ([`teleop_core::guard::GuardAction::as_str`]).
+    pub guard: Option<&'a str>,
 }
 
 impl LogRow<'_> {
@@ -104,7 +108,8 @@ impl LogRow<'_> {
         one(w, self.solve_us, |w, x| write!(w, "{x:.1}"))?;
         one(w, self.sqp_iterations, |w, x| write!(w, "{x}"))?;
         one(w, self.qp_iterations, |w, x| write!(w, "{x}"))?;
-        one(w, self.status, |w, x| write!(w, "{x}"))
+        one(w, self.status, |w, x| write!(w, "{x}"))?;
+        one(w, self.guard, |w, x| write!(w, "{x}"))
     }
 
     /// The row's fields as strings (for tests and tools; [`LogRow::write_fields`] is what

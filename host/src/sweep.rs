@@ -129,6 +129,8 @@ pub struct SweepOptions {
     pub duration: Option<f64>,
     /// Runs at the same time.
     pub threads: usize,
+    /// Shape the commands by the command guard (as `teleop sim` does unless `--no-guard`).
+    pub guard: bool,
 }
 
 /// Runs every clip from every placement on the in-process arm, `threads` at a time;
@@ -154,7 +156,7 @@ pub fn sweep(options: &SweepOptions, on_run: impl Fn(&SweepRun) + Sync) -> Resul
         let Some(&(c, placement)) = jobs.get(k) else {
             return;
         };
-        let outcome = run_one(&clips[c], &options.clips[c], placement, options.duration);
+        let outcome = run_one(&clips[c], &options.clips[c], placement, options);
         if let Ok(r) = &outcome {
             on_run(r);
         }
@@ -187,7 +189,7 @@ fn run_one(
     clip: &SampledScenario,
     path: &Path,
     placement: Placement,
-    duration: Option<f64>,
+    sweep: &SweepOptions,
 ) -> Result<SweepRun> {
     let scenario = clip.clone().mapped_with_heading(
         placement.scale,
@@ -196,7 +198,8 @@ fn run_one(
         &start_pose().orientation,
     );
     let options = SimOptions {
-        duration: duration.unwrap_or_else(|| scenario.duration()),
+        duration: sweep.duration.unwrap_or_else(|| scenario.duration()),
+        guard: sweep.guard,
         ..Default::default()
     };
     let result = run(&scenario, &options, |_| {}, &mut |_| {})?;

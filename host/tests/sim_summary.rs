@@ -5,6 +5,7 @@
 
 use std::sync::atomic::{AtomicBool, Ordering};
 use std::sync::Arc;
+use teleop_core::servo::ServoModel;
 use teleop_core::types::Joints;
 use teleop_host::scenario::{start_joints, PaperScenario, Scenario};
 use teleop_host::sim::{run, SimOptions};
@@ -61,14 +62,14 @@ fn the_logged_plant_acceleration_is_the_peak_over_every_substep() {
         &mut |_| {},
     )
     .unwrap();
-    // Replay the same speed commands on a plant advanced 1 ms at a time and take the
+    // Replay the same ramp commands on a plant advanced 1 ms at a time and take the
     // peak of every millisecond.
     let mut plant = SimulatedUr5::new(PlantConfig::default(), start_joints());
     let ts = options.mpc.ts;
     let mut under = 0;
     for (k, u) in commands.iter().enumerate() {
-        let target = plant.qd() + Joints::from(*u) * ts;
-        plant.speedj(target, options.mpc.accel_limit);
+        let command = ServoModel::EMULATED_UR.ramp(&plant.qd(), &Joints::from(*u), ts);
+        plant.speedj(command.target, command.accel);
         let mut peak = 0.0f64;
         for _ in 0..100 {
             plant.advance(0.001);

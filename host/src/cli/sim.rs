@@ -62,6 +62,11 @@ pub struct SimArgs {
     /// default).
     #[arg(long, value_name = "VERSION")]
     pub ur_version: Option<String>,
+    /// Send the plan's first input as it is, without the command guard (which bounds it
+    /// and cuts it back when the arm could not brake clear after it): to see what the
+    /// guard does. Logged as `passed` in `log.csv`'s `guard` column.
+    #[arg(long)]
+    pub no_guard: bool,
     /// No progress bar.
     #[arg(long)]
     pub quiet: bool,
@@ -142,7 +147,10 @@ pub fn load_scenario(args: &SimArgs) -> Result<Box<dyn Scenario>> {
 /// Runs `teleop sim`.
 pub fn run_cli(args: &SimArgs) -> Result<()> {
     let scenario = load_scenario(args)?;
-    let mut options = SimOptions::default();
+    let mut options = SimOptions {
+        guard: !args.no_guard,
+        ..Default::default()
+    };
     let ts = options.mpc.ts;
     let duration = match args.duration {
         Some(d) => checked_duration(d, ts)?,

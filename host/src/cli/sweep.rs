@@ -41,6 +41,9 @@ pub struct SweepArgs {
     /// object a line.
     #[arg(long, value_name = "FILE")]
     pub json: Option<PathBuf>,
+    /// Run without the command guard (see `teleop sim --no-guard`).
+    #[arg(long)]
+    pub no_guard: bool,
     /// No progress bar.
     #[arg(long)]
     pub quiet: bool,
@@ -96,6 +99,7 @@ pub fn run(args: &SweepArgs) -> Result<()> {
         placements: placements(args.placements, args.seed),
         duration,
         threads,
+        guard: !args.no_guard,
     };
     let total = options.clips.len() * options.placements.len();
     log::info!(
@@ -135,12 +139,20 @@ pub fn run(args: &SweepArgs) -> Result<()> {
         w.flush().context("writing the sweep's JSON lines")?;
     }
     let mut out = std::io::stdout().lock();
-    report(&mut out, &options.clips, &runs, args.worst)?;
+    let extra = if args.no_guard { " --no-guard" } else { "" };
+    report(&mut out, &options.clips, &runs, args.worst, extra)?;
     Ok(())
 }
 
-/// Prints the table per clip and overall, then the worst placements.
-fn report(out: &mut impl Write, clips: &[PathBuf], runs: &[SweepRun], worst: usize) -> Result<()> {
+/// Prints the sweep's figures per clip and overall, and its `worst` runs as `teleop sim`
+/// commands (with `extra` appended: the flags the sweep ran with).
+fn report(
+    out: &mut impl Write,
+    clips: &[PathBuf],
+    runs: &[SweepRun],
+    worst: usize,
+    extra: &str,
+) -> Result<()> {
     writeln!(
         out,
         "{:<40} {:>5} {:>9} {:>8} {:>9} {:>9} {:>11} {:>7} {:>7}",
@@ -166,7 +178,7 @@ fn report(out: &mut impl Write, clips: &[PathBuf], runs: &[SweepRun], worst: usi
         "\nworst placements by lowest table z (rerun with teleop sim):"
     )?;
     for r in by_z.iter().take(worst) {
-        worst_line(out, r)?;
+        worst_line(out, r, extra)?;
     }
     let mut by_delta: Vec<&SweepRun> = runs.iter().collect();
     by_delta.sort_by(|a, b| {
@@ -179,7 +191,7 @@ fn report(out: &mut impl Write, clips: &[PathBuf], runs: &[SweepRun], worst: usi
         "\nworst placements by lowest δ (rerun with teleop sim):"
     )?;
     for r in by_delta.iter().take(worst) {
-        worst_line(out, r)?;
+        worst_line(out, r, extra)?;
     }
     Ok(())
 }
@@ -220,10 +232,10 @@ fn row(out: &mut impl Write, name: &str, runs: &[&SweepRun]) -> Result<()> {
     Ok(())
 }
 
-fn worst_line(out: &mut impl Write, r: &SweepRun) -> Result<()> {
+fn worst_line(out: &mut impl Write, r: &SweepRun, extra: &str) -> Result<()> {
     writeln!(
         out,
-        "  z {:.4}  δ {:.4}  teleop sim {}",
+        "  z {:.4}  δ {:.4}  teleop sim {}{extra}",
         r.summary.min_type1_z_m,
         r.summary.min_type2_delta,
         r.placement.sim_args(&r.clip)

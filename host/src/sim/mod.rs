@@ -30,7 +30,9 @@ use pace::Pacer;
 use solve::timed_step;
 use summary::StepTally;
 use teleop_core::forecast::{HandPredictor, LinearExtrapolation, Pose};
+use teleop_core::guard::{CommandGuard, GuardConfig};
 use teleop_core::mpc::{Mpc, MpcQpSolver, RobotState, MAX_HORIZON};
+use teleop_core::servo::ServoModel;
 use teleop_ur_emulator::plant::{Plant, SimulatedUr5};
 
 /// Control steps whose records are reserved before a run (ten minutes of samples); a
@@ -56,6 +58,9 @@ pub fn run(
     let cfg = options.mpc.clone();
     let mut mpc = Box::new(Mpc::new(cfg.clone())?);
     let arm = *mpc.arm();
+    // The controller's model of the arm's servo is the emulated UR's, whatever the
+    // simulated plant's own parameters: a real controller does not know its plant exactly.
+    let guard = CommandGuard::new(GuardConfig::of_mpc(&cfg, ServoModel::EMULATED_UR), arm);
     let ts = cfg.ts;
     let steps = (options.duration / ts).round().max(0.0) as usize;
     // Storage grows with the run; reserved up front only for a run of usual length.
@@ -83,19 +88,28 @@ pub fn run(
             theta: plant.q(),
             theta_dot: plant.qd(),
         };
+        tally.arrived(&state);
         pacer.pace(step, &mut mpc);
         // Forecast the hand and plan on it.
         let reference = scenario.pose(t);
         hand.observe(t, &reference);
         pacer.remember(state, hand.poses);
-        let (report, time) = timed_step(&mut mpc, &state, hand.forecast(), on_qp);
+        let (report, sent, time) = timed_step(
+            &mut mpc,
+            &guard,
+            options.guard,
+            &state,
+            hand.forecast(),
+            on_qp,
+        );
         tally.solved(&report, time, ts);
-        plant.speedj(report.speed_command, cfg.accel_limit);
+        tally.sent(&state, &sent, ts);
+        plant.speedj(sent.command.target, sent.command.accel);
         // Measure the state the step started from ...
         let measured = Measurement::at(&cfg, &arm, &state, &reference);
         tally.tracked(&measured);
         // ... and check the arm as it moves during the step.
-        monitor.command(report.accel.amax(), ts);
+        monitor.command(sent.accel.amax(), ts);
         let plant_accel_max = advance_checked(plant.as_mut(), &mut monitor, ts, checks);
         tally.plant_accel(plant_accel_max);
         let record = StepRecord::of_step(
@@ -104,6 +118,7 @@ pub fn run(
             &state,
             measured,
             &report,
+            &sent,
             time,
             plant_accel_max,
         );

@@ -32,6 +32,10 @@ pub struct SimOptions {
     /// How the steps are spaced in wall time. For timing the arm in process; the emulated
     /// arm keeps wall time itself.
     pub pacing: Pacing,
+    /// Shape every command by the command guard ([`teleop_core::guard`]) before it is
+    /// sent, as `teleop run` does; off sends the plan's ramp as it is (to see what the
+    /// guard does).
+    pub guard: bool,
 }
 
 /// Where the simulated UR5 of a simulation runs.
@@ -86,6 +90,7 @@ impl Default for SimOptions {
             stop: None,
             rehearse: false,
             pacing: Pacing::BackToBack,
+            guard: true,
         }
     }
 }

@@ -8,6 +8,7 @@ use serde::Serialize;
 use std::io::{BufWriter, Write};
 use std::path::Path;
 use teleop_core::forecast::Pose;
+use teleop_core::guard::{GuardAction, GuardedCommand};
 use teleop_core::mpc::{MpcStatus, RobotState, StepReport};
 
 /// One control step of the log.
@@ -23,7 +24,8 @@ pub struct StepRecord {
     pub theta: [f64; 6],
     /// Measured joint speeds (rad/s).
     pub theta_dot: [f64; 6],
-    /// Planned acceleration applied over the step (rad/s²).
+    /// Acceleration commanded over the step (rad/s²): the plan's first input as the
+    /// command guard let it through.
     pub u: [f64; 6],
     /// Largest |acceleration| the plant actually had during the step (rad/s²).
     pub plant_accel_max: f64,
@@ -54,18 +56,22 @@ pub struct StepRecord {
     /// How the optimization ended.
     #[serde(serialize_with = "status_name")]
     pub status: MpcStatus,
+    /// What the command guard did to the step's command.
+    #[serde(serialize_with = "guard_name")]
+    pub guard: GuardAction,
 }
 
 impl StepRecord {
     /// The record of the step at `t`: the `reference` and the `measured` figures at its
-    /// start, at `state`; the MPC's `report` and its solve `time`; `plant_accel_max`
-    /// during the step.
+    /// start, at `state`; the MPC's `report`, the command `sent` and their `time`;
+    /// `plant_accel_max` during the step.
     pub(super) fn of_step(
         t: f64,
         reference: &Pose,
         state: &RobotState,
         measured: Measurement,
         report: &StepReport,
+        sent: &GuardedCommand,
         time: SolveTime,
         plant_accel_max: f64,
     ) -> Self {
@@ -75,7 +81,7 @@ impl StepRecord {
             ee: pose_array(&measured.ee),
             theta: state.theta.into(),
             theta_dot: state.theta_dot.into(),
-            u: report.accel.into(),
+            u: sent.accel.into(),
             plant_accel_max,
             type1_z: measured.type1_z,
             type2_delta: measured.type2_delta,
@@ -89,6 +95,7 @@ impl StepRecord {
             qp_iterations: report.qp_iterations,
             qp_work: report.qp_work,
             status: report.status,
+            guard: sent.action,
         }
     }
 
@@ -112,6 +119,7 @@ impl StepRecord {
             sqp_iterations: Some(self.sqp_iterations),
             qp_iterations: Some(self.qp_iterations),
             status: Some(self.status.as_str()),
+            guard: Some(self.guard.as_str()),
         }
     }
 }
@@ -137,6 +145,11 @@ pub fn write_log(path: &Path, log: &[StepRecord]) -> anyhow::Result<()> {
 fn pose_array(p: &Pose) -> [f64; 7] {
     let (x, q) = (p.position, p.orientation);
     [x[0], x[1], x[2], q[0], q[1], q[2], q[3]]
+}
+
+/// Serializes a guard action by its log name.
+fn guard_name<S: serde::Serializer>(action: &GuardAction, s: S) -> Result<S::Ok, S::Error> {
+    s.serialize_str(action.as_str())
 }
 
 /// Serializes a status by its log name.

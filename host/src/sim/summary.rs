@@ -5,7 +5,8 @@ use super::measurement::Measurement;
 use super::solve::SolveTime;
 use serde::Serialize;
 use std::collections::BTreeMap;
-use teleop_core::mpc::{MpcStatus, StepReport};
+use teleop_core::guard::{GuardAction, GuardedCommand};
+use teleop_core::mpc::{MpcStatus, RobotState, StepReport};
 
 /// Summary statistics of a distribution of solve times (µs).
 #[derive(Clone, Debug, Default, Serialize)]
@@ -36,6 +37,36 @@ impl TimeStats {
             max: s[s.len() - 1],
         }
     }
+}
+
+/// How far the state the arm reached at each sample was from the state its command was to
+/// reach (the plan's ramp over the sample from the measured state): the model error of the
+/// command-to-motion path.
+#[derive(Clone, Debug, Default, Serialize)]
+pub struct PredictionError {
+    /// Samples compared.
+    pub samples: usize,
+    /// Largest joint-angle error of any joint (rad).
+    pub angle_max_rad: f64,
+    /// RMS over the samples of the largest joint-angle error (rad).
+    pub angle_rms_rad: f64,
+    /// Largest joint-speed error of any joint (rad/s).
+    pub speed_max: f64,
+    /// RMS over the samples of the largest joint-speed error (rad/s).
+    pub speed_rms: f64,
+}
+
+/// What the command guard did over a run: steps by action.
+#[derive(Clone, Debug, Default, Serialize)]
+pub struct GuardCounts {
+    /// Commands sent as the plan wanted.
+    pub passed: usize,
+    /// Commands bounded to the speed or input bound.
+    pub limited: usize,
+    /// Commands cut back so that the arm could still stop clear.
+    pub braked: usize,
+    /// Samples in which even braking at once could not keep clear.
+    pub no_safe_command: usize,
 }
 
 /// One constraint's record over the run.
@@ -125,7 +156,8 @@ pub struct Summary {
     pub min_det_j: f64,
     /// Highest |θ̇| of any joint (rad/s).
     pub max_joint_speed: f64,
-    /// Highest |u| the MPC commanded (rad/s²).
+    /// Highest |u| commanded (rad/s²): the plan's first inputs as the command guard let
+    /// them through.
     pub max_joint_accel: f64,
     /// Highest |θ̈| the simulated plant had (rad/s²).
     pub max_plant_accel: f64,
@@ -150,6 +182,10 @@ pub struct Summary {
     pub ur_link_errors: u64,
     /// Every constraint: worst value, worst violation, time in violation.
     pub constraints: BTreeMap<String, ConstraintRecord>,
+    /// How far the arm was at each sample from where its command was to take it.
+    pub prediction_error: PredictionError,
+    /// What the command guard did.
+    pub guard: GuardCounts,
 }
 
 /// How well one step tracked its reference: was the reference feasible, and the squared
@@ -180,6 +216,11 @@ pub(super) struct StepTally {
     sqp_iterations_max: u32,
     max_joint_accel: f64,
     max_plant_accel: f64,
+    /// The state the last command was to reach at the next sample.
+    expected: Option<RobotState>,
+    /// Squared sums of the prediction errors, and the figures.
+    prediction: PredictionError,
+    guard: GuardCounts,
 }
 
 impl StepTally {
@@ -197,6 +238,42 @@ impl StepTally {
             sqp_iterations_max: 0,
             max_joint_accel: 0.0,
             max_plant_accel: 0.0,
+            expected: None,
+            prediction: PredictionError::default(),
+            guard: GuardCounts::default(),
+        }
+    }
+
+    /// Compares the state measured at a sample with the one the last command was to reach.
+    pub(super) fn arrived(&mut self, state: &RobotState) {
+        let Some(expected) = self.expected.take() else {
+            return;
+        };
+        let angle = (state.theta - expected.theta).amax();
+        let speed = (state.theta_dot - expected.theta_dot).amax();
+        let p = &mut self.prediction;
+        p.samples += 1;
+        p.angle_max_rad = p.angle_max_rad.max(angle);
+        p.speed_max = p.speed_max.max(speed);
+        // Sums of squares until `fill` turns them into RMS values.
+        p.angle_rms_rad += angle * angle;
+        p.speed_rms += speed * speed;
+    }
+
+    /// Counts the command sent from `state` for a sample of `ts` seconds, and remembers
+    /// where it is to take the arm.
+    pub(super) fn sent(&mut self, state: &RobotState, sent: &GuardedCommand, ts: f64) {
+        self.expected = Some(RobotState {
+            theta: state.theta + state.theta_dot * ts + sent.accel * (0.5 * ts * ts),
+            theta_dot: state.theta_dot + sent.accel * ts,
+        });
+        self.max_joint_accel = self.max_joint_accel.max(sent.accel.amax());
+        let g = &mut self.guard;
+        match sent.action {
+            GuardAction::Passed => g.passed += 1,
+            GuardAction::Limited => g.limited += 1,
+            GuardAction::Braked { .. } => g.braked += 1,
+            GuardAction::NoSafeCommand => g.no_safe_command += 1,
         }
     }
 
@@ -214,7 +291,6 @@ impl StepTally {
         if report.status == MpcStatus::WorkBudget {
             self.work_budget_steps += 1;
         }
-        self.max_joint_accel = self.max_joint_accel.max(report.accel.amax());
         self.qp_iterations_max = self.qp_iterations_max.max(report.qp_iterations);
         self.sqp_iterations_max = self.sqp_iterations_max.max(report.sqp_iterations);
     }
@@ -246,6 +322,14 @@ impl StepTally {
         summary.sqp_iterations_max = self.sqp_iterations_max;
         summary.max_joint_accel = self.max_joint_accel;
         summary.max_plant_accel = self.max_plant_accel;
+        summary.guard = self.guard.clone();
+        let mut prediction = self.prediction.clone();
+        if prediction.samples > 0 {
+            let n = prediction.samples as f64;
+            prediction.angle_rms_rad = (prediction.angle_rms_rad / n).sqrt();
+            prediction.speed_rms = (prediction.speed_rms / n).sqrt();
+        }
+        summary.prediction_error = prediction;
         // Every feasible step: a window of none.
         let (se_pos, se_rot, n_feasible) = feasible_tracking(&self.tracking, 0);
         summary.feasible_steps = n_feasible;

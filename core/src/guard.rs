@@ -1,0 +1,539 @@
+//! The last line of defence between the plan and the arm: a command is sent only if the
+//! arm, having executed it, can still brake to rest without a test point crossing a Type-1
+//! plane or entering a Type-2 ellipsoid. It does not depend on the optimizer converging,
+//! and it checks the nonlinear kinematics, never a linearization.
+//!
+//! [`CommandGuard::shape`] takes the measured state and the acceleration the controller
+//! wants for the next sample, and
+//! 1. bounds it: |uᵢ| ≤ the input bound, and |θ̇ᵢ + Ts·uᵢ| ≤ the speed bound where the
+//!    input bound allows (a joint faster than that decelerates at the input bound);
+//! 2. checks the path the arm would take: the sample's ramp θ₀ + θ̇₀t + ut²/2, then the
+//!    stop from the speed it ends with along a straight line in joint space (the servo's
+//!    synchronized `speedj(0, a)` at the input bound, with its lag; [`ServoModel`]);
+//! 3. when that path crosses a bound, sends the largest fraction of the wanted
+//!    acceleration, blended with the straight-line brake, whose path does not
+//!    (bisection); when even braking at once crosses, it brakes at once (it moves the arm
+//!    least) and says so.
+//!
+//! "Crosses" is judged per test point and obstacle against the margin the point has now: a
+//! point clear of its bound must stay clear, and a point already past it (after a
+//! disturbance, or from a start inside) may not go deeper, so that the arm can always move
+//! out. Along the path the arm is checked at joint steps of at most [`JOINT_STEP`].
+//!
+//! If every command is shaped here, the brake is always available at the next sample: it
+//! is the path this sample checked. That is what makes the guard a bound on the damage of
+//! an unconverged plan rather than another optimizer.
+
+use crate::kinematics::{Arm, JointFrames};
+use crate::mpc::config::{MAX_ELLIPSOIDS, MAX_PLANES, MAX_TEST_POINTS};
+use crate::mpc::{MpcConfig, RobotState};
+use crate::obstacles::{Ellipsoid, HalfSpace};
+use crate::servo::{ServoModel, SpeedCommand};
+use crate::test_points::TestPoint;
+use crate::types::Joints;
+use heapless::Vec as FixedVec;
+
+/// Largest change of any joint angle (rad) between two instants at which the path is
+/// checked. A test point within 1 m of the joint axes (all of the UR5's are) moves at most
+/// 2 cm between checks, and its margin, nearly linear over so short an arc, falls below
+/// the smaller of the two checked values by at most the arc's sagitta, 1 m · (0.02)²/8 =
+/// 0.05 mm.
+pub const JOINT_STEP: f64 = 0.02;
+
+/// Most checks on each part of the path (the sample's ramp, the stop): enough for 1.28 rad
+/// of joint travel, more than a sample and a stop at the speed and input bounds take; a
+/// longer part is checked at wider steps, which bounds the guard's time.
+pub const MAX_CHECKS_PER_PART: usize = 64;
+
+/// How far (m past a plane, or in δ inside an ellipsoid) a point may go beyond the
+/// margin it has now before the path counts as crossing: 0.1 mm, a tenth of the UR5's
+/// repeatability, so that a plan holding a point exactly at its bound, whose nonlinear
+/// path dips past it by its linearization's error, is not taken for one crossing it.
+/// (For the case study's ellipsoid 10⁻⁴ in δ is about 0.02 mm.)
+pub const CROSSING_TOLERANCE: f64 = 1e-4;
+
+/// Bisection steps for the fraction of the wanted acceleration (1/64 resolution).
+const FRACTION_STEPS: u32 = 6;
+
+/// Most point–obstacle pairs.
+const MAX_PAIRS: usize = MAX_TEST_POINTS * (MAX_PLANES + MAX_ELLIPSOIDS);
+
+/// What the guard needs to know: the sample, the bounds, the obstacles and the servo.
+#[derive(Clone, Debug)]
+pub struct GuardConfig {
+    /// Sample interval Ts (s): how long a command is executed before the next.
+    pub ts: f64,
+    /// Input bound (rad/s²): the largest acceleration of a command, and the deceleration
+    /// of the stop.
+    pub accel_limit: f64,
+    /// Speed bound (rad/s) no command's target exceeds (unless decelerating towards it).
+    pub speed_limit: f64,
+    /// Type-1 planes (free side nᵀp ≤ b).
+    pub planes: FixedVec<HalfSpace, MAX_PLANES>,
+    /// Test points kept on the free side of every plane.
+    pub type1_points: FixedVec<TestPoint, MAX_TEST_POINTS>,
+    /// Type-2 ellipsoids (inflated by the Type-2 radius).
+    pub ellipsoids: FixedVec<Ellipsoid, MAX_ELLIPSOIDS>,
+    /// Test points kept outside every ellipsoid.
+    pub type2_points: FixedVec<TestPoint, MAX_TEST_POINTS>,
+    /// How the arm follows a command.
+    pub servo: ServoModel,
+}
+
+impl GuardConfig {
+    /// The guard of the MPC problem `config` (its sample, bounds, obstacles and test
+    /// points) on the servo `servo`.
+    pub fn of_mpc(config: &MpcConfig, servo: ServoModel) -> Self {
+        GuardConfig {
+            ts: config.ts,
+            accel_limit: config.accel_limit,
+            speed_limit: config.speed_limit,
+            planes: config.planes.clone(),
+            type1_points: config.type1_points.clone(),
+            ellipsoids: config.ellipsoids.clone(),
+            type2_points: config.type2_points.clone(),
+            servo,
+        }
+    }
+}
+
+/// What the guard did to a command.
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub enum GuardAction {
+    /// Sent as wanted.
+    Passed,
+    /// Bounded to the input or speed bound; its path is clear.
+    Limited,
+    /// The wanted command's path crosses a bound: this fraction of it (in [0, 1), blended
+    /// with the straight-line brake) was sent instead, the largest whose path is clear.
+    Braked {
+        /// The fraction of the wanted acceleration kept.
+        fraction: f64,
+    },
+    /// Even braking at once crosses a bound (the arm was moving into it faster than it
+    /// can stop): the arm brakes at once.
+    NoSafeCommand,
+}
+
+impl GuardAction {
+    /// True when the guard changed the command's path, not just bounded it.
+    pub fn intervened(self) -> bool {
+        matches!(
+            self,
+            GuardAction::Braked { .. } | GuardAction::NoSafeCommand
+        )
+    }
+
+    /// Short name for logs: `passed`, `limited`, `braked`, `no_safe_command`.
+    pub fn as_str(self) -> &'static str {
+        match self {
+            GuardAction::Passed => "passed",
+            GuardAction::Limited => "limited",
+            GuardAction::Braked { .. } => "braked",
+            GuardAction::NoSafeCommand => "no_safe_command",
+        }
+    }
+}
+
+/// The command the guard lets through.
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub struct GuardedCommand {
+    /// Joint accelerations the arm will follow over the sample (rad/s²).
+    pub accel: Joints,
+    /// The `speedj` that makes the servo follow them.
+    pub command: SpeedCommand,
+    /// What the guard did.
+    pub action: GuardAction,
+}
+
+/// The guard of one arm and problem.
+#[derive(Clone, Debug)]
+pub struct CommandGuard {
+    config: GuardConfig,
+    arm: Arm,
+}
+
+/// The margin of every point–obstacle pair at one configuration (m for planes, δ − 1 for
+/// ellipsoids; negative past the bound), planes first.
+type Margins = FixedVec<f64, MAX_PAIRS>;
+
+impl CommandGuard {
+    /// The guard of `config` on the kinematics `arm`.
+    pub fn new(config: GuardConfig, arm: Arm) -> Self {
+        CommandGuard { config, arm }
+    }
+
+    /// The configuration in use.
+    pub fn config(&self) -> &GuardConfig {
+        &self.config
+    }
+
+    /// The command to send from the measured `state` when the controller wants the joint
+    /// accelerations `wanted` (rad/s²) for the next sample (see the module documentation).
+    /// A non-finite state or acceleration brakes (towards zero speed, if the speed is
+    /// finite).
+    pub fn shape(&self, state: &RobotState, wanted: &Joints) -> GuardedCommand {
+        let brake = self.brake_accel(&state.theta_dot);
+        let finite = |j: &Joints| j.iter().all(|v| v.is_finite());
+        if !finite(&state.theta) || !finite(&state.theta_dot) || !finite(wanted) {
+            return self.command(state, brake, GuardAction::NoSafeCommand);
+        }
+        let bounded = self.bounded(&state.theta_dot, wanted);
+        let floor = self.floor(&state.theta);
+        if self.path_is_clear(state, &bounded, &floor) {
+            let action = if bounded == *wanted {
+                GuardAction::Passed
+            } else {
+                GuardAction::Limited
+            };
+            return self.command(state, bounded, action);
+        }
+        if !self.path_is_clear(state, &brake, &floor) {
+            return self.command(state, brake, GuardAction::NoSafeCommand);
+        }
+        let (mut clear, mut crossing) = (0.0, 1.0);
+        for _ in 0..FRACTION_STEPS {
+            let mid = 0.5 * (clear + crossing);
+            if self.path_is_clear(state, &(brake + (bounded - brake) * mid), &floor) {
+                clear = mid;
+            } else {
+                crossing = mid;
+            }
+        }
+        let accel = brake + (bounded - brake) * clear;
+        self.command(state, accel, GuardAction::Braked { fraction: clear })
+    }
+
+    /// True when, from `state`, the ramp at `accel` over a sample and the stop after it
+    /// keep every test point clear of its bound (or, for one already past it, no deeper).
+    pub fn brakes_clear(&self, state: &RobotState, accel: &Joints) -> bool {
+        self.path_is_clear(state, accel, &self.floor(&state.theta))
+    }
+
+    fn command(&self, state: &RobotState, accel: Joints, action: GuardAction) -> GuardedCommand {
+        let speed = if state.theta_dot.iter().all(|v| v.is_finite()) {
+            state.theta_dot
+        } else {
+            Joints::zeros()
+        };
+        GuardedCommand {
+            accel,
+            command: self.config.servo.ramp(&speed, &accel, self.config.ts),
+            action,
+        }
+    }
+
+    /// `wanted` within the input bound, and within what keeps each joint's speed at the
+    /// sample's end inside the speed bound (a joint already beyond what one sample at the
+    /// input bound can bring back decelerates at the input bound).
+    fn bounded(&self, speed: &Joints, wanted: &Joints) -> Joints {
+        let (a, v, ts) = (
+            self.config.accel_limit,
+            self.config.speed_limit,
+            self.config.ts,
+        );
+        Joints::from_fn(|i, _| {
+            let lo = ((-v - speed[i]) / ts).max(-a);
+            let hi = ((v - speed[i]) / ts).min(a);
+            if lo <= hi {
+                wanted[i].clamp(lo, hi)
+            } else if speed[i] > 0.0 {
+                -a
+            } else {
+                a
+            }
+        })
+    }
+
+    /// The straight-line brake over one sample: every joint decelerates in proportion to
+    /// its speed, the fastest at the input bound, none past rest.
+    fn brake_accel(&self, speed: &Joints) -> Joints {
+        let lead = speed.amax();
+        if !lead.is_finite() || lead == 0.0 {
+            return Joints::zeros();
+        }
+        let rate = (self.config.accel_limit / lead).min(1.0 / self.config.ts);
+        -speed * rate
+    }
+
+    /// The margins below which no point may go on the path: each pair's margin now, or 0
+    /// when that is positive, less the crossing tolerance.
+    fn floor(&self, theta: &Joints) -> Margins {
+        let mut floor = self.margins(&self.arm.frames(theta));
+        for m in floor.iter_mut() {
+            *m = m.min(0.0) - CROSSING_TOLERANCE;
+        }
+        floor
+    }
+
+    fn margins(&self, frames: &JointFrames) -> Margins {
+        let c = &self.config;
+        let mut out = Margins::new();
+        for plane in &c.planes {
+            for point in &c.type1_points {
+                let _ = out.push(plane.margin(&point.position(frames)) - point.radius);
+            }
+        }
+        for ellipsoid in &c.ellipsoids {
+            for point in &c.type2_points {
+                let _ = out.push(ellipsoid.delta(&point.position(frames)) - 1.0);
+            }
+        }
+        out
+    }
+
+    fn clear_at(&self, theta: &Joints, floor: &Margins) -> bool {
+        self.margins(&self.arm.frames(theta))
+            .iter()
+            .zip(floor)
+            .all(|(m, f)| m >= f)
+    }
+
+    /// The path of a sample at `accel` from `state` and of the stop after it, checked at
+    /// joint steps of at most [`JOINT_STEP`].
+    fn path_is_clear(&self, state: &RobotState, accel: &Joints, floor: &Margins) -> bool {
+        let ts = self.config.ts;
+        let (theta, speed) = (&state.theta, &state.theta_dot);
+        // The sample's ramp: no joint travels farther than |θ̇|Ts + |u|Ts²/2.
+        let travel = (speed.abs() * ts + accel.abs() * (0.5 * ts * ts)).amax();
+        let checks = checks_for(travel);
+        for j in 1..=checks {
+            let t = ts * j as f64 / checks as f64;
+            if !self.clear_at(&(theta + speed * t + accel * (0.5 * t * t)), floor) {
+                return false;
+            }
+        }
+        // The stop, along the straight line of the speed the ramp ends with.
+        let end = theta + speed * ts + accel * (0.5 * ts * ts);
+        let end_speed = speed + accel * ts;
+        let lead = end_speed.amax();
+        if lead == 0.0 {
+            return true;
+        }
+        let distance = self
+            .config
+            .servo
+            .stop_distance(lead, self.config.accel_limit);
+        let stop = end_speed * (distance / lead);
+        let checks = checks_for(distance);
+        (1..=checks).all(|j| self.clear_at(&(end + stop * (j as f64 / checks as f64)), floor))
+    }
+}
+
+/// Checks of a path part along which no joint travels farther than `travel` (rad).
+fn checks_for(travel: f64) -> usize {
+    let n = libm::ceil(travel / JOINT_STEP);
+    if n.is_finite() && n >= 1.0 {
+        (n as usize).min(MAX_CHECKS_PER_PART)
+    } else {
+        1
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::servo::test_servo::simulate;
+    use core::f64::consts::{FRAC_PI_2, PI};
+
+    const TABLE_BOUND: f64 = 0.15;
+
+    fn guard() -> CommandGuard {
+        let mpc = MpcConfig::paper();
+        CommandGuard::new(
+            GuardConfig::of_mpc(&mpc, ServoModel::EMULATED_UR),
+            Arm::ur5(),
+        )
+    }
+
+    /// A wrist-down pose above the table, away from the case, whose flange (the lowest
+    /// Type-1 point) is at height `z` (m): the shoulder angle found by Newton steps.
+    fn flange_at(z: f64) -> Joints {
+        let arm = Arm::ur5();
+        let mut theta = Joints::new(PI, -1.0, 1.6, -2.2, -FRAC_PI_2, 0.0);
+        for _ in 0..50 {
+            let h = arm.frames(&theta).ee_position()[2] - z;
+            let mut up = theta;
+            up[1] += 1e-6;
+            let slope =
+                (arm.frames(&up).ee_position()[2] - arm.frames(&theta).ee_position()[2]) / 1e-6;
+            theta[1] -= h / slope;
+        }
+        let frames = arm.frames(&theta);
+        assert!((frames.ee_position()[2] - z).abs() < 1e-9);
+        let g = guard();
+        let margins = g.margins(&frames);
+        // The flange is the point nearest the table; the others and the case are clear.
+        assert!((margins[2] - (z - TABLE_BOUND)).abs() < 1e-9, "{margins:?}");
+        assert!(
+            margins[0] > 0.05 && margins[1] > 0.05 && margins[3..].iter().all(|m| *m > 0.1),
+            "{margins:?}"
+        );
+        theta
+    }
+
+    /// The joint speeds (rad/s) that move the flange straight down at about `speed` (m/s):
+    /// shoulder and elbow only, found from the flange's Jacobian by finite differences.
+    fn downwards(theta: &Joints, speed: f64) -> Joints {
+        let arm = Arm::ur5();
+        let p = arm.frames(theta).ee_position();
+        let column = |j: usize| {
+            let mut t = *theta;
+            t[j] += 1e-6;
+            (arm.frames(&t).ee_position() - p) / 1e-6
+        };
+        // Solve [∂p/∂θ₂ ∂p/∂θ₃] (x, z) rows for (0, −speed) on x and z.
+        let (a, b) = (column(1), column(2));
+        let det = a[0] * b[2] - b[0] * a[2];
+        let w2 = (b[0] * speed) / det;
+        let w3 = -(a[0] * speed) / det;
+        let mut v = Joints::zeros();
+        v[1] = w2;
+        v[2] = w3;
+        v
+    }
+
+    /// Lowest flange height (m) when the arm, from `state`, executes `command` for a sample
+    /// and is then told to brake (`speedj(0, a)` at the input bound), on an independent
+    /// integration of the servo.
+    fn lowest_flange(state: &RobotState, command: &SpeedCommand) -> f64 {
+        let arm = Arm::ur5();
+        let brake = SpeedCommand {
+            target: Joints::zeros(),
+            accel: 5.0,
+        };
+        let mut lowest = f64::INFINITY;
+        let (mut q, mut v) = (state.theta, state.theta_dot);
+        for (cmd, duration) in [(command, 0.1), (&brake, 1.0)] {
+            simulate(
+                ServoModel::EMULATED_UR.lag_s,
+                &mut q,
+                &mut v,
+                cmd,
+                duration,
+                &mut |q| {
+                    lowest = lowest.min(arm.frames(q).ee_position()[2]);
+                },
+            );
+        }
+        lowest
+    }
+
+    #[test]
+    fn a_clear_command_passes_unchanged() {
+        let g = guard();
+        let theta = flange_at(0.4);
+        let state = RobotState {
+            theta,
+            theta_dot: downwards(&theta, 0.1),
+        };
+        let wanted = Joints::new(0.5, -0.5, 0.2, 0.0, 0.0, 0.0);
+        let out = g.shape(&state, &wanted);
+        assert_eq!(out.action, GuardAction::Passed);
+        assert_eq!(out.accel, wanted);
+    }
+
+    #[test]
+    fn full_speed_into_the_table_from_close_brakes_at_once() {
+        let g = guard();
+        let theta = flange_at(0.2);
+        let state = RobotState {
+            theta,
+            theta_dot: downwards(&theta, 1.0),
+        };
+        assert!(state.theta_dot.amax() <= 1.5, "{}", state.theta_dot);
+        let out = g.shape(&state, &Joints::zeros());
+        assert_eq!(out.action, GuardAction::NoSafeCommand);
+        // The brake: every joint decelerating in proportion, the fastest at the bound.
+        assert!((out.accel.amax() - 5.0).abs() < 1e-12);
+        for i in 0..6 {
+            assert!(out.accel[i] * state.theta_dot[i] <= 0.0);
+        }
+        // It still goes through: 5 cm is less than the arm needs to stop from 1 m/s.
+        assert!(lowest_flange(&state, &out.command) < TABLE_BOUND);
+    }
+
+    #[test]
+    fn into_the_table_from_farther_keeps_the_most_of_the_plan_that_can_stop() {
+        let g = guard();
+        let theta = flange_at(0.3);
+        let state = RobotState {
+            theta,
+            theta_dot: downwards(&theta, 0.8),
+        };
+        // The operator's hand keeps pushing down: the plan accelerates into the table.
+        let wanted = state.theta_dot * (5.0 / state.theta_dot.amax());
+        let out = g.shape(&state, &wanted);
+        let GuardAction::Braked { fraction } = out.action else {
+            panic!("{:?}", out.action);
+        };
+        assert!(fraction < 1.0);
+        // Independent truth: the servo integrated in fine steps, then told to brake, keeps
+        // the flange above the bound (within the tolerance and the lag's tail) ...
+        let lowest = lowest_flange(&state, &out.command);
+        assert!(lowest >= TABLE_BOUND - 5e-4, "lowest {lowest}");
+        // ... and a few sixty-fourths more of the plan would have gone through.
+        let brake = g.brake_accel(&state.theta_dot);
+        let more = brake + (wanted - brake) * (fraction + 4.0 / 64.0);
+        let more = g.config.servo.ramp(&state.theta_dot, &more, 0.1);
+        assert!(lowest_flange(&state, &more) < TABLE_BOUND - 1e-4);
+    }
+
+    #[test]
+    fn grazing_along_the_table_passes() {
+        let g = guard();
+        let theta = flange_at(TABLE_BOUND + 1e-3);
+        // The base joint turns the whole arm about the vertical: heights stay.
+        let mut theta_dot = Joints::zeros();
+        theta_dot[0] = 1.0;
+        let state = RobotState { theta, theta_dot };
+        let out = g.shape(&state, &Joints::new(2.0, 0.0, 0.0, 0.0, 0.0, 0.0));
+        assert_eq!(out.action, GuardAction::Passed);
+    }
+
+    #[test]
+    fn a_point_inside_by_a_millimetre_may_leave_but_not_go_deeper() {
+        let g = guard();
+        let theta = flange_at(TABLE_BOUND - 1e-3);
+        let at_rest = RobotState {
+            theta,
+            theta_dot: Joints::zeros(),
+        };
+        let down = downwards(&theta, 1.0);
+        let out = g.shape(&at_rest, &(down * 2.0));
+        assert!(out.action.intervened(), "{:?}", out.action);
+        assert!(lowest_flange(&at_rest, &out.command) >= TABLE_BOUND - 1e-3 - 5e-4);
+        let out = g.shape(&at_rest, &(-down * 2.0));
+        assert_eq!(out.action, GuardAction::Passed);
+        assert!(lowest_flange(&at_rest, &out.command) >= TABLE_BOUND - 1e-3 - 1e-6);
+    }
+
+    #[test]
+    fn the_speed_bound_limits_the_command() {
+        let g = guard();
+        let theta = flange_at(0.4);
+        let mut theta_dot = Joints::zeros();
+        theta_dot[0] = 1.45;
+        theta_dot[5] = -2.0;
+        let state = RobotState { theta, theta_dot };
+        let out = g.shape(&state, &Joints::new(3.0, 0.0, 0.0, 0.0, 0.0, 9.0));
+        assert_eq!(out.action, GuardAction::Limited);
+        assert!((out.accel[0] - 0.5).abs() < 1e-12);
+        // A joint beyond the bound decelerates at the input bound, whatever was wanted.
+        assert_eq!(out.accel[5], 5.0);
+    }
+
+    #[test]
+    fn a_non_finite_wish_brakes() {
+        let g = guard();
+        let theta = flange_at(0.4);
+        let state = RobotState {
+            theta,
+            theta_dot: Joints::repeat(0.2),
+        };
+        let out = g.shape(&state, &Joints::repeat(f64::NAN));
+        assert_eq!(out.action, GuardAction::NoSafeCommand);
+        assert!(out.accel.iter().all(|a| *a < 0.0));
+        assert!(out.command.target.iter().all(|v| v.is_finite()));
+    }
+}

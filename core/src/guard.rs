@@ -173,10 +173,9 @@ impl CommandGuard {
     /// A non-finite state or acceleration brakes (towards zero speed, if the speed is
     /// finite).
     pub fn shape(&self, state: &RobotState, wanted: &Joints) -> GuardedCommand {
-        let brake = self.brake_accel(&state.theta_dot);
         let finite = |j: &Joints| j.iter().all(|v| v.is_finite());
         if !finite(&state.theta) || !finite(&state.theta_dot) || !finite(wanted) {
-            return self.command(state, brake, GuardAction::NoSafeCommand);
+            return self.brake(state, GuardAction::NoSafeCommand);
         }
         let bounded = self.bounded(&state.theta_dot, wanted);
         let floor = self.floor(&state.theta);
@@ -188,9 +187,12 @@ impl CommandGuard {
             };
             return self.command(state, bounded, action);
         }
-        if !self.path_is_clear(state, &brake, &floor) {
-            return self.command(state, brake, GuardAction::NoSafeCommand);
+        if !self.brake_is_clear(state, &floor) {
+            return self.brake(state, GuardAction::NoSafeCommand);
         }
+        // Blend the wish with the ramp of the brake (within one sample of rest: the ramp
+        // to rest at the sample's end, which the brake itself outruns).
+        let brake = self.brake_accel(&state.theta_dot);
         let (mut clear, mut crossing) = (0.0, 1.0);
         for _ in 0..FRACTION_STEPS {
             let mid = 0.5 * (clear + crossing);
@@ -199,6 +201,9 @@ impl CommandGuard {
             } else {
                 crossing = mid;
             }
+        }
+        if clear == 0.0 && !self.path_is_clear(state, &brake, &floor) {
+            return self.brake(state, GuardAction::Braked { fraction: 0.0 });
         }
         let accel = brake + (bounded - brake) * clear;
         self.command(state, accel, GuardAction::Braked { fraction: clear })
@@ -211,15 +216,56 @@ impl CommandGuard {
     }
 
     fn command(&self, state: &RobotState, accel: Joints, action: GuardAction) -> GuardedCommand {
+        GuardedCommand {
+            accel,
+            command: self
+                .config
+                .servo
+                .ramp(&state.theta_dot, &accel, self.config.ts),
+            action,
+        }
+    }
+
+    /// The brake: the straight-line ramp at the input bound, or, for an arm that the input
+    /// bound brings to rest within the sample, `speedj(0, a)` itself at the input bound
+    /// (its acceleration reported as the sample's mean deceleration).
+    fn brake(&self, state: &RobotState, action: GuardAction) -> GuardedCommand {
         let speed = if state.theta_dot.iter().all(|v| v.is_finite()) {
             state.theta_dot
         } else {
             Joints::zeros()
         };
-        GuardedCommand {
-            accel,
-            command: self.config.servo.ramp(&speed, &accel, self.config.ts),
-            action,
+        let accel = self.brake_accel(&speed);
+        if self.stops_within_sample(&speed) {
+            GuardedCommand {
+                accel,
+                command: SpeedCommand {
+                    target: Joints::zeros(),
+                    accel: self.config.accel_limit,
+                },
+                action,
+            }
+        } else {
+            GuardedCommand {
+                accel,
+                command: self.config.servo.ramp(&speed, &accel, self.config.ts),
+                action,
+            }
+        }
+    }
+
+    /// True when the input bound brings joints moving at `speed` to rest within a sample.
+    fn stops_within_sample(&self, speed: &Joints) -> bool {
+        speed.amax() <= self.config.accel_limit * self.config.ts
+    }
+
+    /// True when the brake's path from `state` keeps clear of `floor`.
+    fn brake_is_clear(&self, state: &RobotState, floor: &Margins) -> bool {
+        if self.stops_within_sample(&state.theta_dot) {
+            self.stop_is_clear(&state.theta, &state.theta_dot, floor)
+        } else {
+            let brake = self.brake_accel(&state.theta_dot);
+            self.path_is_clear(state, &brake, floor)
         }
     }
 
@@ -305,8 +351,13 @@ impl CommandGuard {
         }
         // The stop, along the straight line of the speed the ramp ends with.
         let end = theta + speed * ts + accel * (0.5 * ts * ts);
-        let end_speed = speed + accel * ts;
-        let lead = end_speed.amax();
+        self.stop_is_clear(&end, &(speed + accel * ts), floor)
+    }
+
+    /// The stop from joints at `theta` moving at `speed` under `speedj(0, a)` at the input
+    /// bound: a straight line in joint space as long as the servo's stop distance.
+    fn stop_is_clear(&self, theta: &Joints, speed: &Joints, floor: &Margins) -> bool {
+        let lead = speed.amax();
         if lead == 0.0 {
             return true;
         }
@@ -314,9 +365,9 @@ impl CommandGuard {
             .config
             .servo
             .stop_distance(lead, self.config.accel_limit);
-        let stop = end_speed * (distance / lead);
+        let stop = speed * (distance / lead);
         let checks = checks_for(distance);
-        (1..=checks).all(|j| self.clear_at(&(end + stop * (j as f64 / checks as f64)), floor))
+        (1..=checks).all(|j| self.clear_at(&(theta + stop * (j as f64 / checks as f64)), floor))
     }
 }
 

@@ -83,8 +83,16 @@ pub struct MpcConfig {
     pub slack_l1: f64,
     /// Small quadratic penalty on the slacks (keeps the QP strictly convex).
     pub slack_l2: f64,
-    /// SQP (Gauss–Newton) steps per sample, at most.
+    /// SQP (Gauss–Newton) steps per sample, at most, while no obstacle constraint of the
+    /// braking nodes is active ([`MpcConfig::sqp_iterations_near_obstacles`]).
     pub sqp_iterations: usize,
+    /// SQP steps per sample, at most, while a Type-1, Type-2 or manipulability constraint
+    /// of the nodes the arm needs to brake from full speed ([`MpcConfig::braking_nodes`])
+    /// or of a check inside the first interval is in the last QP's working set or has a
+    /// slack: there an unconverged plan brakes late, and the guard, not the plan, then
+    /// decides the motion. Steps past `sqp_iterations` are taken only while that holds and
+    /// the QP work budget lasts. A value below `sqp_iterations` counts as `sqp_iterations`.
+    pub sqp_iterations_near_obstacles: usize,
     /// Early exit when the largest change of any planned acceleration is below this
     /// (rad/s²).
     pub sqp_tolerance: f64,
@@ -151,6 +159,7 @@ impl MpcConfig {
             slack_l1: 100.0,
             slack_l2: 1.0,
             sqp_iterations: 5,
+            sqp_iterations_near_obstacles: 15,
             sqp_tolerance: 1e-3,
             max_step_halvings: 4,
             hard_qp_first: true,
@@ -177,6 +186,18 @@ impl MpcConfig {
     pub fn obstacle_rows(&self) -> usize {
         self.planes.len() * self.type1_points.len()
             + self.ellipsoids.len() * self.type2_points.len()
+    }
+
+    /// The nodes (at least 1) within which the arm can brake from the speed bound under the
+    /// input bound: ⌈speed / accel / Ts⌉, 3 for the case study. A constraint active there
+    /// is one a late plan cannot avoid by braking.
+    pub fn braking_nodes(&self) -> usize {
+        let nodes = libm::ceil(self.speed_limit / self.accel_limit / self.ts);
+        if nodes.is_finite() && nodes >= 1.0 {
+            (nodes as usize).min(self.horizon)
+        } else {
+            1
+        }
     }
 
     /// Constraint rows of the QP: `rows_per_node` for each node, then the obstacle rows of

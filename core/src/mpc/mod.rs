@@ -68,10 +68,10 @@ use config::SLACKS_PER_NODE;
 
 use crate::forecast::Pose;
 use crate::kinematics::{Arm, JointFrames};
-use crate::qp::{QpSolver, Status as QpStatus, WorkingSet};
+use crate::qp::{ActiveConstraint, QpSolver, Status as QpStatus, WorkingSet};
 use crate::types::{Joints, NUM_JOINTS};
 use nalgebra::SMatrix;
-use node_rows::NodeStateRows;
+use node_rows::{NodeStateRows, RowKind};
 use slacks::SlackSet;
 
 /// What a working-set change of the hard QP costs against the work budget
@@ -440,13 +440,17 @@ impl Mpc {
         );
         self.kinematics_valid = true;
         let iterations = self.config.sqp_iterations;
+        let most = self.config.sqp_iterations_near_obstacles.max(iterations);
         // The budget and the work spent, in half units.
         let budget = match self.config.qp_budget {
             0 => u32::MAX,
             b => b.saturating_mul(2),
         };
         let mut spent = 0;
-        for _ in 0..iterations {
+        for taken in 0..most {
+            if taken >= iterations && !self.obstacle_near_braking_nodes() {
+                break;
+            }
             // Not even one more change of the hard QP fits.
             if spent + HARD_CHANGE_HALVES > budget {
                 report.status = MpcStatus::WorkBudget;
@@ -494,6 +498,26 @@ impl Mpc {
         self.kinematics_valid = false;
         self.finish(state, &mut report);
         report
+    }
+
+    /// True when the last QP left a Type-1, Type-2 or manipulability row of the braking
+    /// nodes ([`MpcConfig::braking_nodes`]) or of a check inside the first interval in its
+    /// working set, or gave one of those nodes' Cartesian groups a slack.
+    fn obstacle_near_braking_nodes(&self) -> bool {
+        let nodes = self.config.braking_nodes();
+        let slacked = (0..nodes).any(|k| self.slacks[SLACKS_PER_NODE * k + 1] > 0.0);
+        slacked
+            || self.working_set.as_slice().iter().any(|c| {
+                let row = match *c {
+                    ActiveConstraint::LowerRow(r) | ActiveConstraint::UpperRow(r) => r as usize,
+                    _ => return false,
+                };
+                match self.row_values.kind(row) {
+                    RowKind::Cartesian { node } => usize::from(node) < nodes,
+                    RowKind::Dense => true,
+                    _ => false,
+                }
+            })
     }
 
     /// The first `horizon` forecast poses, each position kept within the configured

@@ -116,6 +116,11 @@ impl NodeStateRows {
         self.kinds[row] = kind;
     }
 
+    /// What row `row` is.
+    pub fn kind(&self, row: usize) -> RowKind {
+        self.kinds[row]
+    }
+
     /// The gradient of Cartesian row `row`.
     pub fn set_gradient(&mut self, row: usize, gradient: &Joints) {
         self.gradients[row] = *gradient;

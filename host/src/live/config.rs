@@ -40,6 +40,9 @@ pub struct ControlSection {
     pub horizon: usize,
     /// SQP iterations per sample.
     pub sqp_iterations: usize,
+    /// SQP iterations per sample while an obstacle constraint of the braking nodes is
+    /// active ([`MpcConfig::sqp_iterations_near_obstacles`]).
+    pub sqp_iterations_near_obstacles: usize,
     /// Fraction of Ts the controller may use before the sample counts as a deadline miss.
     pub deadline_fraction: f64,
 }
@@ -189,6 +192,7 @@ impl Default for ControlSection {
             ts: 0.1,
             horizon: 10,
             sqp_iterations: 5,
+            sqp_iterations_near_obstacles: 15,
             deadline_fraction: 0.8,
         }
     }
@@ -366,6 +370,13 @@ impl LiveConfig {
                 "control.sqp_iterations",
                 c.sqp_iterations,
                 "must be 1..=100",
+            ));
+        }
+        if !(1..=100).contains(&c.sqp_iterations_near_obstacles) {
+            return Err(bad(
+                "control.sqp_iterations_near_obstacles",
+                c.sqp_iterations_near_obstacles,
+                "must be 1..=100 (below control.sqp_iterations it counts as that)",
             ));
         }
         if !(c.deadline_fraction > 0.0 && c.deadline_fraction <= 1.0) {

@@ -94,7 +94,7 @@ pub fn run(
         let reference = scenario.pose(t);
         hand.observe(t, &reference);
         pacer.remember(state, hand.poses);
-        let (report, sent, time) = timed_step(
+        let control = timed_step(
             &mut mpc,
             &guard,
             options.guard,
@@ -102,26 +102,19 @@ pub fn run(
             hand.forecast(),
             on_qp,
         );
-        tally.solved(&report, time, ts);
-        tally.sent(&state, &sent, ts);
-        plant.speedj(sent.command.target, sent.command.accel);
+        tally.solved(&control.report, control.time, ts);
+        tally.sent(&state, &control.sent, ts);
+        let sent = control.sent.command;
+        plant.speedj(sent.target, sent.accel);
         // Measure the state the step started from ...
         let measured = Measurement::at(&cfg, &arm, &state, &reference);
         tally.tracked(&measured);
         // ... and check the arm as it moves during the step.
-        monitor.command(sent.accel.amax(), ts);
+        monitor.command(control.sent.accel.amax(), ts);
         let plant_accel_max = advance_checked(plant.as_mut(), &mut monitor, ts, checks);
         tally.plant_accel(plant_accel_max);
-        let record = StepRecord::of_step(
-            t,
-            &reference,
-            &state,
-            measured,
-            &report,
-            &sent,
-            time,
-            plant_accel_max,
-        );
+        let record =
+            StepRecord::of_step(t, &reference, &state, measured, &control, plant_accel_max);
         on_step(&record);
         log.push(record);
     }

@@ -1,15 +1,15 @@
 //! `log.csv`: one record per control step, measured at the step's start.
 
 use super::measurement::Measurement;
-use super::solve::SolveTime;
+use super::solve::ControlStep;
 use crate::log_csv::{header, LogRow};
 use anyhow::Context;
 use serde::Serialize;
 use std::io::{BufWriter, Write};
 use std::path::Path;
 use teleop_core::forecast::Pose;
-use teleop_core::guard::{GuardAction, GuardedCommand};
-use teleop_core::mpc::{MpcStatus, RobotState, StepReport};
+use teleop_core::guard::GuardAction;
+use teleop_core::mpc::{MpcStatus, RobotState};
 
 /// One control step of the log.
 #[derive(Clone, Debug, Serialize)]
@@ -63,18 +63,17 @@ pub struct StepRecord {
 
 impl StepRecord {
     /// The record of the step at `t`: the `reference` and the `measured` figures at its
-    /// start, at `state`; the MPC's `report`, the command `sent` and their `time`;
-    /// `plant_accel_max` during the step.
+    /// start, at `state`; what the `control` step computed; `plant_accel_max` during the
+    /// step.
     pub(super) fn of_step(
         t: f64,
         reference: &Pose,
         state: &RobotState,
         measured: Measurement,
-        report: &StepReport,
-        sent: &GuardedCommand,
-        time: SolveTime,
+        control: &ControlStep,
         plant_accel_max: f64,
     ) -> Self {
+        let (report, sent, time) = (&control.report, &control.sent, &control.time);
         StepRecord {
             t,
             reference: pose_array(reference),

@@ -17,6 +17,16 @@ pub(super) struct SolveTime {
     pub(super) cpu_us: f64,
 }
 
+/// What one control step computed, and how long it took.
+pub(super) struct ControlStep {
+    /// The MPC's report.
+    pub(super) report: StepReport,
+    /// The command sent.
+    pub(super) sent: GuardedCommand,
+    /// The time of both.
+    pub(super) time: SolveTime,
+}
+
 /// The MPC step from `state` on `forecast` and the command that follows from its first
 /// input (shaped by `guard` when `guarded`, else the plan's ramp on the guard's servo as
 /// it is), and the time both took.
@@ -27,7 +37,7 @@ pub(super) fn timed_step(
     state: &RobotState,
     forecast: &[Pose],
     on_qp: &mut dyn FnMut(&MpcQpSolver),
-) -> (StepReport, GuardedCommand, SolveTime) {
+) -> ControlStep {
     let cpu_started = thread_cpu_time();
     let started = Instant::now();
     let report = mpc.step_observed(state, forecast, on_qp);
@@ -48,5 +58,9 @@ pub(super) fn timed_step(
         (Some(a), Some(b)) => b.saturating_sub(a).as_secs_f64() * 1e6,
         _ => wall_us,
     };
-    (report, command, SolveTime { wall_us, cpu_us })
+    ControlStep {
+        report,
+        sent: command,
+        time: SolveTime { wall_us, cpu_us },
+    }
 }

@@ -90,8 +90,9 @@ pub struct MpcConfig {
     /// of the nodes the arm needs to brake from full speed ([`MpcConfig::braking_nodes`])
     /// or of a check inside the first interval is in the last QP's working set or has a
     /// slack: there an unconverged plan brakes late, and the guard, not the plan, then
-    /// decides the motion. Steps past `sqp_iterations` are taken only while that holds and
-    /// the QP work budget lasts. A value below `sqp_iterations` counts as `sqp_iterations`.
+    /// decides the motion. Steps past `sqp_iterations` are taken only while that holds, the
+    /// last step still moved the first input (the one the arm executes) by
+    /// `sqp_tolerance` or more, and the QP work budget lasts. A value below `sqp_iterations` counts as `sqp_iterations`.
     pub sqp_iterations_near_obstacles: usize,
     /// Early exit when the largest change of any planned acceleration is below this
     /// (rad/s²).
@@ -159,7 +160,7 @@ impl MpcConfig {
             slack_l1: 100.0,
             slack_l2: 1.0,
             sqp_iterations: 5,
-            sqp_iterations_near_obstacles: 15,
+            sqp_iterations_near_obstacles: 8,
             sqp_tolerance: 1e-3,
             max_step_halvings: 4,
             hard_qp_first: true,

@@ -447,8 +447,14 @@ impl Mpc {
             b => b.saturating_mul(2),
         };
         let mut spent = 0;
+        // How much the last step moved the first input, the one the arm executes (rad/s²).
+        let mut first_moved = f64::INFINITY;
         for taken in 0..most {
-            if taken >= iterations && !self.obstacle_near_braking_nodes() {
+            // Past the usual steps, go on only while the first input still moves and an
+            // obstacle is near where the arm can still brake.
+            if taken >= iterations
+                && !(first_moved >= self.config.sqp_tolerance && self.obstacle_near_braking_nodes())
+            {
                 break;
             }
             // Not even one more change of the hard QP fits.
@@ -480,6 +486,10 @@ impl Mpc {
             let (alpha, trial_merit) = self.line_search(state, &forecast[..n], current_merit);
             current_merit = trial_merit;
             let step = self.apply_step(alpha);
+            first_moved = alpha
+                * self.qp_step[..NUM_JOINTS]
+                    .iter()
+                    .fold(0.0f64, |m, v| m.max(libm::fabs(*v)));
             report.step_fraction = alpha;
             report.last_step = step;
             if report.status != MpcStatus::SqpIterationLimit {

@@ -43,6 +43,10 @@ pub struct ControlSection {
     /// SQP iterations per sample while an obstacle constraint of the braking nodes is
     /// active ([`MpcConfig::sqp_iterations_near_obstacles`]).
     pub sqp_iterations_near_obstacles: usize,
+    /// Time constant of the arm's joint-speed lag (s), 0 or more: the commands lead the
+    /// planned ramp by it and the guard's stop allows for it ([`teleop_core::servo`]).
+    /// 0.03 s is the UR emulator's; identify a real arm's from a speed step.
+    pub servo_lag: f64,
     /// Fraction of Ts the controller may use before the sample counts as a deadline miss.
     pub deadline_fraction: f64,
 }
@@ -192,7 +196,8 @@ impl Default for ControlSection {
             ts: 0.1,
             horizon: 10,
             sqp_iterations: 5,
-            sqp_iterations_near_obstacles: 15,
+            sqp_iterations_near_obstacles: 8,
+            servo_lag: 0.03,
             deadline_fraction: 0.8,
         }
     }
@@ -377,6 +382,13 @@ impl LiveConfig {
                 "control.sqp_iterations_near_obstacles",
                 c.sqp_iterations_near_obstacles,
                 "must be 1..=100 (below control.sqp_iterations it counts as that)",
+            ));
+        }
+        if !(c.servo_lag.is_finite() && (0.0..=1.0).contains(&c.servo_lag)) {
+            return Err(bad(
+                "control.servo_lag",
+                c.servo_lag,
+                "must be a time in seconds from 0 to 1",
             ));
         }
         if !(c.deadline_fraction > 0.0 && c.deadline_fraction <= 1.0) {

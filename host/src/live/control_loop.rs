@@ -8,8 +8,10 @@ use std::sync::atomic::{AtomicBool, Ordering};
 use std::sync::Arc;
 use std::time::{Duration, Instant};
 use teleop_core::forecast::Pose;
-use teleop_core::kinematics::Quat;
-use teleop_core::mpc::MAX_HORIZON;
+use teleop_core::guard::{CommandGuard, GuardAction, GuardConfig};
+use teleop_core::kinematics::{Arm, Quat};
+use teleop_core::mpc::{RobotState, MAX_HORIZON};
+use teleop_core::servo::ServoModel;
 use teleop_core::types::{Joints, Vec3};
 use teleop_ur::client::SessionError;
 use teleop_ur::{ArmState, SafetyMode};
@@ -61,10 +63,13 @@ pub struct RunStats {
     pub steps: u64,
     /// Deadline misses.
     pub deadline_misses: u64,
-    /// Largest |commanded speed| sent (rad/s).
+    /// Largest |joint speed| a command took the arm to at the end of its sample (rad/s).
     pub max_command: f64,
-    /// Largest change between consecutive commands divided by Ts (rad/s²).
+    /// Largest |joint acceleration| of a command's ramp (rad/s²).
     pub max_command_accel: f64,
+    /// Commands the guard cut back so that the arm could still stop clear, or replaced by
+    /// the brake.
+    pub guard_interventions: u64,
     /// Times the tracker watchdog fired.
     pub tracker_losses: u64,
     /// Times the robot was lost.
@@ -97,8 +102,12 @@ pub struct LiveLoop<C, P, F, R> {
     log: Option<SessionLog>,
     dry_run: bool,
     phase: Phase,
-    last_sent: Joints,
     fallback: Option<Joints>,
+    /// The last line of defence before `speedj` ([`teleop_core::guard`]); `None` only if
+    /// the configuration's obstacles cannot be built, and then every command is the brake.
+    guard: Option<CommandGuard>,
+    /// What the guard did to this sample's command, for its log row.
+    guarded: Option<GuardAction>,
     /// The hand forecast of the current (or last) sample: one pose per horizon node.
     forecast: [Pose; MAX_HORIZON],
     /// Nodes of the forecast in use: the configured horizon, at most [`MAX_HORIZON`].
@@ -128,6 +137,19 @@ impl<C: Controller, P: PoseSource, F: Forecaster, R: RobotLink> LiveLoop<C, P, F
             dry_run,
         } = options;
         let horizon = config.control.horizon.min(MAX_HORIZON);
+        let servo = ServoModel {
+            lag_s: config.control.servo_lag,
+        };
+        let guard = match super::mpc_config::mpc_config(&config) {
+            Ok(mpc) => Some(CommandGuard::new(
+                GuardConfig::of_mpc(&mpc, servo),
+                Arm::ur5(),
+            )),
+            Err(e) => {
+                log::error!("live: no command guard ({e}): every command will brake");
+                None
+            }
+        };
         let at_origin = Pose::new(Vec3::zeros(), Quat::new(1.0, 0.0, 0.0, 0.0));
         Self {
             config,
@@ -139,8 +161,9 @@ impl<C: Controller, P: PoseSource, F: Forecaster, R: RobotLink> LiveLoop<C, P, F
             log,
             dry_run,
             phase: Phase::WaitingForArm,
-            last_sent: Joints::zeros(),
             fallback: None,
+            guard,
+            guarded: None,
             forecast: [at_origin; MAX_HORIZON],
             horizon,
             start: Instant::now(),
@@ -186,7 +209,6 @@ impl<C: Controller, P: PoseSource, F: Forecaster, R: RobotLink> LiveLoop<C, P, F
     }
 
     fn stop_arm(&mut self) {
-        self.last_sent = Joints::zeros();
         self.fallback = None;
         if !self.dry_run {
             if let Err(e) = self.robot.stopj(self.config.limits.accel) {
@@ -223,8 +245,9 @@ impl<C: Controller, P: PoseSource, F: Forecaster, R: RobotLink> LiveLoop<C, P, F
         let forecast = &mut self.forecast[..self.horizon];
         self.forecaster.forecast(&hand, hand_at, ts, forecast);
         let (command, solve) = self.control(&s);
-        let sent = self.send_within_limits(command);
+        let (sent, action) = self.send_guarded(&s, command);
         let diagnostics = self.controller.diagnostics();
+        self.guarded = Some(action);
         self.write_row(Some(&s), Some(&hand), Some(&sent), solve, diagnostics);
         true
     }
@@ -273,7 +296,6 @@ impl<C: Controller, P: PoseSource, F: Forecaster, R: RobotLink> LiveLoop<C, P, F
         if !s.safety_mode.allows_motion() {
             if self.phase != Phase::SafetyHold {
                 self.stats.safety_holds += 1;
-                self.last_sent = Joints::zeros();
                 self.fallback = None;
                 self.set_phase(
                     Phase::SafetyHold,
@@ -362,36 +384,41 @@ impl<C: Controller, P: PoseSource, F: Forecaster, R: RobotLink> LiveLoop<C, P, F
         (command, solve)
     }
 
-    /// The last line of defence: `command` clamped to the speed and acceleration limits,
-    /// streamed as `speedj` (unless a dry run); returns what was sent.
-    fn send_within_limits(&mut self, command: Joints) -> Joints {
+    /// The last line of defence: the ramp from the measured speed to `command` (rad/s, the
+    /// controller's speed at the end of the sample) through the command guard, streamed as
+    /// `speedj` (unless a dry run). Returns the speed the sent command reaches at the end
+    /// of the sample, and what the guard did.
+    fn send_guarded(&mut self, s: &ArmState, command: Joints) -> (Joints, GuardAction) {
         let ts = self.config.control.ts;
-        let accel = self.config.limits.accel;
-        let vmax = self.config.limits.speed;
-        let dv = accel * ts;
-        let clamped = Joints::from_fn(|i, _| {
-            command[i]
-                .clamp(-vmax, vmax)
-                .clamp(self.last_sent[i] - dv, self.last_sent[i] + dv)
-        });
-        if (clamped - command).amax() > 1e-9 {
-            log::debug!("live: command clamped to the limits");
+        let state = RobotState {
+            theta: s.theta,
+            theta_dot: s.theta_dot,
+        };
+        let wanted = (command - s.theta_dot) / ts;
+        let guarded = match &self.guard {
+            Some(g) => g.shape(&state, &wanted),
+            None => {
+                self.stop_arm();
+                return (Joints::zeros(), GuardAction::NoSafeCommand);
+            }
+        };
+        if guarded.action.intervened() {
+            self.stats.guard_interventions += 1;
+            log::debug!("live: guard {}", guarded.action.as_str());
         }
-        self.stats.max_command = self.stats.max_command.max(clamped.amax());
-        self.stats.max_command_accel = self
-            .stats
-            .max_command_accel
-            .max((clamped - self.last_sent).amax() / ts);
-        self.last_sent = clamped;
+        let end = s.theta_dot + guarded.accel * ts;
+        self.stats.max_command = self.stats.max_command.max(end.amax());
+        self.stats.max_command_accel = self.stats.max_command_accel.max(guarded.accel.amax());
         if !self.dry_run {
+            let c = guarded.command;
             if let Err(e) = self
                 .robot
-                .speedj(clamped, accel, self.config.watchdog.speedj_hold)
+                .speedj(c.target, c.accel, self.config.watchdog.speedj_hold)
             {
                 self.event_fmt(format_args!("speedj not sent: {e}"));
             }
         }
-        clamped
+        (end, guarded.action)
     }
 
     fn write_row(
@@ -409,6 +436,7 @@ impl<C: Controller, P: PoseSource, F: Forecaster, R: RobotLink> LiveLoop<C, P, F
                 state: s.copied(),
                 hand: hand.copied(),
                 command: cmd.copied(),
+                guard: self.guarded.take().map(GuardAction::as_str),
                 diagnostics,
                 solve_s: solve,
             });

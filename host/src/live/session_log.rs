@@ -3,7 +3,7 @@
 //! sample with the hand reference, the end-effector pose and the test points' z and δ
 //! (from the measured joint angles), the joint state, the MPC's planned accelerations and
 //! its solve figures, then three live columns: `phase`, `cmd1..cmd6` (the joint speeds
-//! sent, rad/s) and `event` (a fault or phase change, quoted). `plant_accel_max` is the
+//! the command sent takes the arm to at the end of the sample, rad/s) and `event` (a fault or phase change, quoted). `plant_accel_max` is the
 //! arm's measured |Δθ̇|/Δt between samples. Absent values are empty fields.
 
 use super::seams::Diagnostics;
@@ -27,8 +27,12 @@ pub struct Row<'a> {
     pub state: Option<ArmState>,
     /// Hand pose used, if any (robot base frame).
     pub hand: Option<Pose>,
-    /// Command sent, if any (rad/s).
+    /// Command sent, if any: the joint speeds it takes the arm to at the end of the
+    /// sample (rad/s; the `speedj` target leads them by the servo lag, see
+    /// [`teleop_core::servo`]).
     pub command: Option<Joints>,
+    /// What the command guard did to the command, if one was sent.
+    pub guard: Option<&'a str>,
     /// The controller's figures of this sample, if it ran.
     pub diagnostics: Option<Diagnostics>,
     /// Controller time (s).
@@ -156,6 +160,7 @@ impl SessionLog {
             row.qp_iterations = Some(d.qp_iterations);
             row.status = Some(d.status.as_str());
         }
+        row.guard = r.guard;
         if r.command.is_some() || r.diagnostics.is_some() {
             row.solve_us = Some(r.solve_s * 1e6);
         }
@@ -258,6 +263,7 @@ mod tests {
             state: Some(state),
             hand: Some(hand),
             command: Some(Joints::repeat(0.25)),
+            guard: Some("braked"),
             diagnostics: Some(Diagnostics {
                 accel: Joints::repeat(1.0),
                 max_slack: 0.0,
@@ -273,6 +279,7 @@ mod tests {
             state: None,
             hand: None,
             command: None,
+            guard: None,
             diagnostics: None,
             solve_s: 0.0,
         });
@@ -305,6 +312,8 @@ mod tests {
         assert_eq!(col(lines[1], "solve_us"), "1200.0");
         assert_eq!(col(lines[1], "status"), "sqp_iteration_limit");
         assert_eq!(col(lines[1], "cmd6"), "0.250000");
+        assert_eq!(col(lines[1], "guard"), "braked");
+        assert_eq!(col(lines[2], "guard"), "");
         assert_eq!(col(lines[1], "phase"), "tracking");
         for l in &lines[1..3] {
             assert_eq!(l.split(',').count(), names.len(), "{l}");

@@ -84,3 +84,42 @@ fn the_logged_plant_acceleration_is_the_peak_over_every_substep() {
         "steps whose logged peak is below the substeps' peak"
     );
 }
+
+#[test]
+fn sqp_steps_go_on_past_five_only_where_an_obstacle_is_near() {
+    let run = |near: usize| {
+        let mut options = SimOptions {
+            duration: PaperScenario::new().duration(),
+            ..Default::default()
+        };
+        options.mpc.sqp_iterations_near_obstacles = near;
+        let mut steps = Vec::new();
+        let result = run(
+            &PaperScenario::new(),
+            &options,
+            |r| steps.push(r.clone()),
+            &mut |_| {},
+        )
+        .unwrap();
+        (result.summary, steps)
+    };
+    let (usual, _) = run(5);
+    assert!(usual.sqp_iterations_max <= 5, "{usual:?}");
+    let (extended, steps) = run(15);
+    // The case study presses the tool on the table and passes over the case: somewhere
+    // there the SQP goes on.
+    let long: Vec<_> = steps.iter().filter(|r| r.sqp_iterations > 5).collect();
+    assert!(!long.is_empty(), "{extended:?}");
+    assert!(extended.sqp_iterations_max <= 15);
+    // Each long step had a test point near the table (within what the arm covers while it
+    // brakes from full speed) or the case.
+    for r in &long {
+        let nearest_z = r.type1_z.iter().fold(f64::INFINITY, |m, z| m.min(*z));
+        let nearest_delta = r.type2_delta.iter().fold(f64::INFINITY, |m, d| m.min(*d));
+        assert!(
+            nearest_z < 0.15 + 0.3 || nearest_delta < 2.0,
+            "t {}: z {nearest_z} δ {nearest_delta}",
+            r.t
+        );
+    }
+}

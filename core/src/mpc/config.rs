@@ -92,7 +92,8 @@ pub struct MpcConfig {
     /// slack: there an unconverged plan brakes late, and the guard, not the plan, then
     /// decides the motion. Steps past `sqp_iterations` are taken only while that holds, the
     /// last step still moved the first input (the one the arm executes) by
-    /// `sqp_tolerance` or more, and the QP work budget lasts. A value below `sqp_iterations` counts as `sqp_iterations`.
+    /// `sqp_tolerance` or more, and the QP work budget lasts; an extra step whose QP does
+    /// not solve to optimality (its cap or the budget cut it short) is not taken. A value below `sqp_iterations` counts as `sqp_iterations`.
     pub sqp_iterations_near_obstacles: usize,
     /// Early exit when the largest change of any planned acceleration is below this
     /// (rad/s²).
@@ -160,7 +161,7 @@ impl MpcConfig {
             slack_l1: 100.0,
             slack_l2: 1.0,
             sqp_iterations: 5,
-            sqp_iterations_near_obstacles: 8,
+            sqp_iterations_near_obstacles: 5,
             sqp_tolerance: 1e-3,
             max_step_halvings: 4,
             hard_qp_first: true,

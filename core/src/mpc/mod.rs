@@ -469,6 +469,11 @@ impl Mpc {
             report.sqp_iterations += 1;
             report.qp_iterations += its;
             report.qp_iterations_max = report.qp_iterations_max.max(its);
+            if taken >= iterations && qp_status != QpStatus::Optimal {
+                // An extra step is taken only whole: a QP cut short (by its cap or the
+                // budget) would replace a plan of complete steps by a partial iterate.
+                break;
+            }
             match qp_status {
                 QpStatus::Optimal => {}
                 QpStatus::IterationLimit => report.status = MpcStatus::QpIterationLimit,

@@ -196,7 +196,7 @@ impl Default for ControlSection {
             ts: 0.1,
             horizon: 10,
             sqp_iterations: 5,
-            sqp_iterations_near_obstacles: 8,
+            sqp_iterations_near_obstacles: 5,
             servo_lag: 0.03,
             deadline_fraction: 0.8,
         }

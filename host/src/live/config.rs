@@ -41,7 +41,7 @@ pub struct ControlSection {
     /// SQP iterations per sample.
     pub sqp_iterations: usize,
     /// SQP iterations per sample while an obstacle constraint of the braking nodes is
-    /// active ([`MpcConfig::sqp_iterations_near_obstacles`]).
+    /// active ([`teleop_core::mpc::MpcConfig::sqp_iterations_near_obstacles`]).
     pub sqp_iterations_near_obstacles: usize,
     /// Time constant of the arm's joint-speed lag (s), 0 or more: the commands lead the
     /// planned ramp by it and the guard's stop allows for it ([`teleop_core::servo`]).

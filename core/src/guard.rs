@@ -16,9 +16,9 @@
 //!    least) and says so.
 //!
 //! "Crosses" is judged per test point and obstacle against the margin the point has now: a
-//! point clear of its bound must stay clear, and a point already past it (after a
-//! disturbance, or from a start inside) may not go deeper, so that the arm can always move
-//! out. Along the path the arm is checked at joint steps of at most [`JOINT_STEP`].
+//! point clear of its bound, or within the crossing tolerance past it, must stay within the
+//! tolerance, and a point farther past it (after a disturbance, or from a start inside) may
+//! not go deeper, so that the arm can always move out. Along the path the arm is checked at joint steps of at most [`JOINT_STEP`].
 //!
 //! If every command is shaped here, the brake is always available at the next sample: it
 //! is the path this sample checked. That is what makes the guard a bound on the damage of
@@ -302,12 +302,14 @@ impl CommandGuard {
         -speed * rate
     }
 
-    /// The margins below which no point may go on the path: each pair's margin now, or 0
-    /// when that is positive, less the crossing tolerance.
+    /// The margins below which no point may go on the path: the crossing tolerance past
+    /// the bound, or, for a point already farther past it, its margin now. (Not the margin
+    /// now less the tolerance: that would let a point held at the bound sink by the
+    /// tolerance every sample.)
     fn floor(&self, theta: &Joints) -> Margins {
         let mut floor = self.margins(&self.arm.frames(theta));
         for m in floor.iter_mut() {
-            *m = m.min(0.0) - CROSSING_TOLERANCE;
+            *m = m.min(-CROSSING_TOLERANCE);
         }
         floor
     }

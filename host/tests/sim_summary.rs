@@ -92,7 +92,7 @@ fn sqp_steps_go_on_past_five_only_where_an_obstacle_is_near() {
             duration: PaperScenario::new().duration(),
             ..Default::default()
         };
-        options.mpc.sqp_iterations_near_obstacles = near;
+        options.mpc.sqp_extra_near_obstacles = near;
         let mut steps = Vec::new();
         let result = run(
             &PaperScenario::new(),
@@ -103,9 +103,9 @@ fn sqp_steps_go_on_past_five_only_where_an_obstacle_is_near() {
         .unwrap();
         (result.summary, steps)
     };
-    let (usual, _) = run(5);
+    let (usual, _) = run(0);
     assert!(usual.sqp_iterations_max <= 5, "{usual:?}");
-    let (extended, steps) = run(15);
+    let (extended, steps) = run(10);
     // The case study presses the tool on the table and passes over the case: somewhere
     // there the SQP goes on.
     let long: Vec<_> = steps.iter().filter(|r| r.sqp_iterations > 5).collect();

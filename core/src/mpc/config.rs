@@ -83,18 +83,19 @@ pub struct MpcConfig {
     pub slack_l1: f64,
     /// Small quadratic penalty on the slacks (keeps the QP strictly convex).
     pub slack_l2: f64,
-    /// SQP (Gauss–Newton) steps per sample, at most, while no obstacle constraint of the
-    /// braking nodes is active ([`MpcConfig::sqp_iterations_near_obstacles`]).
+    /// SQP (Gauss–Newton) steps per sample, at most (and
+    /// [`MpcConfig::sqp_extra_near_obstacles`] more near obstacles).
     pub sqp_iterations: usize,
-    /// SQP steps per sample, at most, while a Type-1, Type-2 or manipulability constraint
-    /// of the nodes the arm needs to brake from full speed ([`MpcConfig::braking_nodes`])
-    /// or of a check inside the first interval is in the last QP's working set or has a
-    /// slack: there an unconverged plan brakes late, and the guard, not the plan, then
-    /// decides the motion. Steps past `sqp_iterations` are taken only while that holds, the
+    /// SQP steps per sample beyond `sqp_iterations`, at most, taken while a Type-1, Type-2
+    /// or manipulability row of the nodes the arm needs to brake from full speed
+    /// ([`MpcConfig::braking_nodes`]) or of a check inside the first interval is in the
+    /// last QP's working set or has a slack (there an unconverged plan brakes late), the
     /// last step still moved the first input (the one the arm executes) by
-    /// `sqp_tolerance` or more, and the QP work budget lasts; an extra step whose QP does
-    /// not solve to optimality (its cap or the budget cut it short) is not taken. A value below `sqp_iterations` counts as `sqp_iterations`.
-    pub sqp_iterations_near_obstacles: usize,
+    /// `sqp_tolerance` or more, and the QP work budget lasts. An extra step whose QP does
+    /// not solve to optimality (its cap or the budget cut it short) is not taken. Default
+    /// 0: with the command guard the extra steps changed no figure of the placement sweep
+    /// and cost about as much as the first five each (`bench/README.md`).
+    pub sqp_extra_near_obstacles: usize,
     /// Early exit when the largest change of any planned acceleration is below this
     /// (rad/s²).
     pub sqp_tolerance: f64,
@@ -161,7 +162,7 @@ impl MpcConfig {
             slack_l1: 100.0,
             slack_l2: 1.0,
             sqp_iterations: 5,
-            sqp_iterations_near_obstacles: 5,
+            sqp_extra_near_obstacles: 0,
             sqp_tolerance: 1e-3,
             max_step_halvings: 4,
             hard_qp_first: true,

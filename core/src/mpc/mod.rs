@@ -440,7 +440,7 @@ impl Mpc {
         );
         self.kinematics_valid = true;
         let iterations = self.config.sqp_iterations;
-        let most = self.config.sqp_iterations_near_obstacles.max(iterations);
+        let most = iterations.saturating_add(self.config.sqp_extra_near_obstacles);
         // The budget and the work spent, in half units.
         let budget = match self.config.qp_budget {
             0 => u32::MAX,

@@ -40,9 +40,9 @@ pub struct ControlSection {
     pub horizon: usize,
     /// SQP iterations per sample.
     pub sqp_iterations: usize,
-    /// SQP iterations per sample while an obstacle constraint of the braking nodes is
-    /// active ([`teleop_core::mpc::MpcConfig::sqp_iterations_near_obstacles`]).
-    pub sqp_iterations_near_obstacles: usize,
+    /// Extra SQP iterations per sample while an obstacle constraint of the braking nodes
+    /// is active ([`teleop_core::mpc::MpcConfig::sqp_extra_near_obstacles`]).
+    pub sqp_extra_near_obstacles: usize,
     /// Time constant of the arm's joint-speed lag (s), 0 or more: the commands lead the
     /// planned ramp by it and the guard's stop allows for it ([`teleop_core::servo`]).
     /// 0.03 s is the UR emulator's; identify a real arm's from a speed step.
@@ -196,7 +196,7 @@ impl Default for ControlSection {
             ts: 0.1,
             horizon: 10,
             sqp_iterations: 5,
-            sqp_iterations_near_obstacles: 5,
+            sqp_extra_near_obstacles: 0,
             servo_lag: 0.03,
             deadline_fraction: 0.8,
         }
@@ -377,11 +377,11 @@ impl LiveConfig {
                 "must be 1..=100",
             ));
         }
-        if !(1..=100).contains(&c.sqp_iterations_near_obstacles) {
+        if c.sqp_extra_near_obstacles > 100 {
             return Err(bad(
-                "control.sqp_iterations_near_obstacles",
-                c.sqp_iterations_near_obstacles,
-                "must be 1..=100 (below control.sqp_iterations it counts as that)",
+                "control.sqp_extra_near_obstacles",
+                c.sqp_extra_near_obstacles,
+                "must be 0..=100",
             ));
         }
         if !(c.servo_lag.is_finite() && (0.0..=1.0).contains(&c.servo_lag)) {

@@ -87,7 +87,7 @@ pub fn mpc_config(c: &LiveConfig) -> Result<MpcConfig, LiveConfigError> {
         slack_l1: c.solver.slack_l1,
         slack_l2: c.solver.slack_l2,
         sqp_iterations: c.control.sqp_iterations,
-        sqp_iterations_near_obstacles: c.control.sqp_iterations_near_obstacles,
+        sqp_extra_near_obstacles: c.control.sqp_extra_near_obstacles,
         sqp_tolerance: c.solver.sqp_tolerance,
         max_step_halvings: MpcConfig::paper().max_step_halvings,
         hard_qp_first: MpcConfig::paper().hard_qp_first,
@@ -136,10 +136,7 @@ mod tests {
         assert_eq!(a.slack_l1, b.slack_l1);
         assert_eq!(a.slack_l2, b.slack_l2);
         assert_eq!(a.sqp_iterations, b.sqp_iterations);
-        assert_eq!(
-            a.sqp_iterations_near_obstacles,
-            b.sqp_iterations_near_obstacles
-        );
+        assert_eq!(a.sqp_extra_near_obstacles, b.sqp_extra_near_obstacles);
         assert_eq!(a.sqp_tolerance, b.sqp_tolerance);
         assert_eq!(a.qp, b.qp);
         assert_eq!(a.qp_budget, b.qp_budget);

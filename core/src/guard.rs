@@ -5,8 +5,10 @@
 //!
 //! [`CommandGuard::shape`] takes the measured state and the acceleration the controller
 //! wants for the next sample, and
-//! 1. bounds it: |uᵢ| ≤ the input bound, and |θ̇ᵢ + Ts·uᵢ| ≤ the speed bound where the
-//!    input bound allows (a joint faster than that decelerates at the input bound);
+//! 1. bounds it: |uᵢ| ≤ the input bound, and |θ̇ᵢ + (Ts + τ)·uᵢ| ≤ the speed bound (the
+//!    `speedj` target, which the servo never passes, whenever the next command comes)
+//!    where the input bound allows (a joint faster than that decelerates at the input
+//!    bound);
 //! 2. checks the path the arm would take: the sample's ramp θ₀ + θ̇₀t + ut²/2, then the
 //!    stop from the speed it ends with along a straight line in joint space (the servo's
 //!    synchronized `speedj(0, a)` at the input bound, with its lag; [`ServoModel`]);
@@ -52,6 +54,12 @@ pub const MAX_CHECKS_PER_PART: usize = 64;
 /// (For the case study's ellipsoid 10⁻⁴ in δ is about 0.02 mm.)
 pub const CROSSING_TOLERANCE: f64 = 1e-4;
 
+/// How late the next command may take effect, by default (s): one state and command period
+/// of a CB3's 125 Hz real-time interface (8 ms) plus a computation of 2 ms, the longest the
+/// control-step benchmark measures. The state a command is computed from is up to a period
+/// old, and the command waits for the next period to act.
+pub const LATE_COMMAND_S: f64 = 0.01;
+
 /// Bisection steps for the fraction of the wanted acceleration (1/64 resolution).
 const FRACTION_STEPS: u32 = 6;
 
@@ -78,6 +86,9 @@ pub struct GuardConfig {
     pub type2_points: FixedVec<TestPoint, MAX_TEST_POINTS>,
     /// How the arm follows a command.
     pub servo: ServoModel,
+    /// How late (s) the next command may take effect after its sample: the arm then runs
+    /// on along its ramp meanwhile, and the guard checks the stop from there too.
+    pub late_command_s: f64,
 }
 
 impl GuardConfig {
@@ -93,6 +104,7 @@ impl GuardConfig {
             ellipsoids: config.ellipsoids.clone(),
             type2_points: config.type2_points.clone(),
             servo,
+            late_command_s: LATE_COMMAND_S,
         }
     }
 }
@@ -269,14 +281,16 @@ impl CommandGuard {
         }
     }
 
-    /// `wanted` within the input bound, and within what keeps each joint's speed at the
-    /// sample's end inside the speed bound (a joint already beyond what one sample at the
-    /// input bound can bring back decelerates at the input bound).
+    /// `wanted` within the input bound, and within what keeps each joint's `speedj` target
+    /// (the ramp's end led by the servo lag) inside the speed bound: the servo never passes
+    /// its target, so the joint stays within the bound however late the next command comes
+    /// (a joint already beyond what the input bound can bring back over that time
+    /// decelerates at the input bound).
     fn bounded(&self, speed: &Joints, wanted: &Joints) -> Joints {
         let (a, v, ts) = (
             self.config.accel_limit,
             self.config.speed_limit,
-            self.config.ts,
+            self.config.ts + self.config.servo.lag_s,
         );
         Joints::from_fn(|i, _| {
             let lo = ((-v - speed[i]) / ts).max(-a);
@@ -341,19 +355,31 @@ impl CommandGuard {
     /// joint steps of at most [`JOINT_STEP`].
     fn path_is_clear(&self, state: &RobotState, accel: &Joints, floor: &Margins) -> bool {
         let ts = self.config.ts;
-        let (theta, speed) = (&state.theta, &state.theta_dot);
-        // The sample's ramp: no joint travels farther than |θ̇|Ts + |u|Ts²/2.
-        let travel = (speed.abs() * ts + accel.abs() * (0.5 * ts * ts)).amax();
+        let late = self.config.late_command_s;
+        let speed = &state.theta_dot;
+        let at = |t: f64| state.after(accel, t);
+        // The sample's ramp, and its run-on while the next command is late: no joint
+        // travels farther than |θ̇|t + |u|t²/2.
+        let (t_end, travel) = {
+            let t = ts + late;
+            (t, (speed.abs() * t + accel.abs() * (0.5 * t * t)).amax())
+        };
         let checks = checks_for(travel);
         for j in 1..=checks {
-            let t = ts * j as f64 / checks as f64;
-            if !self.clear_at(&(theta + speed * t + accel * (0.5 * t * t)), floor) {
+            if !self.clear_at(&at(t_end * j as f64 / checks as f64).theta, floor) {
                 return false;
             }
         }
-        // The stop, along the straight line of the speed the ramp ends with.
-        let end = theta + speed * ts + accel * (0.5 * ts * ts);
-        self.stop_is_clear(&end, &(speed + accel * ts), floor)
+        // The stop, along the straight line of the speed the ramp ends with: on time, and
+        // as late as the next command may come.
+        let on_time = at(ts);
+        if !self.stop_is_clear(&on_time.theta, &on_time.theta_dot, floor) {
+            return false;
+        }
+        late <= 0.0 || {
+            let late = at(t_end);
+            self.stop_is_clear(&late.theta, &late.theta_dot, floor)
+        }
     }
 
     /// The stop from joints at `theta` moving at `speed` under `speedj(0, a)` at the input
@@ -571,7 +597,8 @@ mod tests {
         let state = RobotState { theta, theta_dot };
         let out = g.shape(&state, &Joints::new(3.0, 0.0, 0.0, 0.0, 0.0, 9.0));
         assert_eq!(out.action, GuardAction::Limited);
-        assert!((out.accel[0] - 0.5).abs() < 1e-12);
+        // The target, the ramp's end led by the lag, is at the bound.
+        assert!((out.command.target[0] - 1.5).abs() < 1e-12);
         // A joint beyond the bound decelerates at the input bound, whatever was wanted.
         assert_eq!(out.accel[5], 5.0);
     }

@@ -97,6 +97,17 @@ pub struct RobotState {
     pub theta_dot: Joints,
 }
 
+impl RobotState {
+    /// The state `t` seconds later with every joint accelerating at `accel` (rad/s²): the
+    /// double integrator the plan assumes, which the arm follows on a ramp command.
+    pub fn after(&self, accel: &Joints, t: f64) -> RobotState {
+        RobotState {
+            theta: self.theta + self.theta_dot * t + accel * (0.5 * t * t),
+            theta_dot: self.theta_dot + accel * t,
+        }
+    }
+}
+
 /// How a sample's optimization ended, and so what the robot is sent for the next Ts.
 ///
 /// With the first four ([`MpcStatus::is_ok`]) the arm follows a fresh plan: the joint

@@ -263,10 +263,7 @@ impl StepTally {
     /// Counts the command sent from `state` for a sample of `ts` seconds, and remembers
     /// where it is to take the arm.
     pub(super) fn sent(&mut self, state: &RobotState, sent: &GuardedCommand, ts: f64) {
-        self.expected = Some(RobotState {
-            theta: state.theta + state.theta_dot * ts + sent.accel * (0.5 * ts * ts),
-            theta_dot: state.theta_dot + sent.accel * ts,
-        });
+        self.expected = Some(state.after(&sent.accel, ts));
         self.max_joint_accel = self.max_joint_accel.max(sent.accel.amax());
         let g = &mut self.guard;
         match sent.action {

@@ -54,10 +54,11 @@ pub const MAX_CHECKS_PER_PART: usize = 64;
 /// (For the case study's ellipsoid 10⁻⁴ in δ is about 0.02 mm.)
 pub const CROSSING_TOLERANCE: f64 = 1e-4;
 
-/// How late the next command may take effect, by default (s): one state and command period
-/// of a CB3's 125 Hz real-time interface (8 ms) plus a computation of 2 ms, the longest the
+/// How late a command may take effect, by default (s): one state and command period of a
+/// CB3's 125 Hz real-time interface (8 ms) plus a computation of 2 ms, the longest the
 /// control-step benchmark measures. The state a command is computed from is up to a period
-/// old, and the command waits for the next period to act.
+/// old, and the command waits for the next period to act. (`teleop sim` sets it from the
+/// emulated interface's period, and to 0 in simulated time, where commands act on time.)
 pub const LATE_COMMAND_S: f64 = 0.01;
 
 /// Bisection steps for the fraction of the wanted acceleration (1/64 resolution).
@@ -86,8 +87,9 @@ pub struct GuardConfig {
     pub type2_points: FixedVec<TestPoint, MAX_TEST_POINTS>,
     /// How the arm follows a command.
     pub servo: ServoModel,
-    /// How late (s) the next command may take effect after its sample: the arm then runs
-    /// on along its ramp meanwhile, and the guard checks the stop from there too.
+    /// How late (s) a command may take effect after the state it was computed from: the
+    /// arm runs on along its last ramp meanwhile, so the guard checks each command's path
+    /// from there too, and the stop from its own ramp's run-on by as long.
     pub late_command_s: f64,
 }
 
@@ -165,6 +167,19 @@ pub struct CommandGuard {
     arm: Arm,
 }
 
+/// Where a command may start to act: at the state it was computed from, and as late as a
+/// command may take effect, the arm having run on along its last ramp.
+struct Starts {
+    on_time: RobotState,
+    late: Option<RobotState>,
+}
+
+impl Starts {
+    fn all(&self) -> impl Iterator<Item = &RobotState> {
+        core::iter::once(&self.on_time).chain(self.late.as_ref())
+    }
+}
+
 /// The margin of every point–obstacle pair at one configuration (m for planes, δ − 1 for
 /// ellipsoids; negative past the bound), planes first.
 type Margins = FixedVec<f64, MAX_PAIRS>;
@@ -181,17 +196,29 @@ impl CommandGuard {
     }
 
     /// The command to send from the measured `state` when the controller wants the joint
-    /// accelerations `wanted` (rad/s²) for the next sample (see the module documentation).
-    /// A non-finite state or acceleration brakes (towards zero speed, if the speed is
+    /// accelerations `wanted` (rad/s²) for the next sample (see the module documentation),
+    /// the arm being on a ramp at `running` (rad/s², the last command's; zero at rest):
+    /// the command may take effect up to [`GuardConfig::late_command_s`] after `state`,
+    /// the arm running on along that ramp meanwhile, and its path is checked from there
+    /// too. A non-finite state or acceleration brakes (towards zero speed, if the speed is
     /// finite).
-    pub fn shape(&self, state: &RobotState, wanted: &Joints) -> GuardedCommand {
+    pub fn shape(&self, state: &RobotState, running: &Joints, wanted: &Joints) -> GuardedCommand {
         let finite = |j: &Joints| j.iter().all(|v| v.is_finite());
         if !finite(&state.theta) || !finite(&state.theta_dot) || !finite(wanted) {
             return self.brake(state, GuardAction::NoSafeCommand);
         }
+        let late = if finite(running) && self.config.late_command_s > 0.0 {
+            Some(state.after(running, self.config.late_command_s))
+        } else {
+            None
+        };
+        let starts = Starts {
+            on_time: *state,
+            late,
+        };
         let bounded = self.bounded(&state.theta_dot, wanted);
         let floor = self.floor(&state.theta);
-        if self.path_is_clear(state, &bounded, &floor) {
+        if self.clear_from(&starts, &bounded, &floor) {
             let action = if bounded == *wanted {
                 GuardAction::Passed
             } else {
@@ -199,7 +226,7 @@ impl CommandGuard {
             };
             return self.command(state, bounded, action);
         }
-        if !self.brake_is_clear(state, &floor) {
+        if !self.brake_is_clear(&starts, &floor) {
             return self.brake(state, GuardAction::NoSafeCommand);
         }
         // Blend the wish with the ramp of the brake (within one sample of rest: the ramp
@@ -208,13 +235,13 @@ impl CommandGuard {
         let (mut clear, mut crossing) = (0.0, 1.0);
         for _ in 0..FRACTION_STEPS {
             let mid = 0.5 * (clear + crossing);
-            if self.path_is_clear(state, &(brake + (bounded - brake) * mid), &floor) {
+            if self.clear_from(&starts, &(brake + (bounded - brake) * mid), &floor) {
                 clear = mid;
             } else {
                 crossing = mid;
             }
         }
-        if clear == 0.0 && !self.path_is_clear(state, &brake, &floor) {
+        if clear == 0.0 && !self.clear_from(&starts, &brake, &floor) {
             return self.brake(state, GuardAction::Braked { fraction: 0.0 });
         }
         let accel = brake + (bounded - brake) * clear;
@@ -271,14 +298,22 @@ impl CommandGuard {
         speed.amax() <= self.config.accel_limit * self.config.ts
     }
 
-    /// True when the brake's path from `state` keeps clear of `floor`.
-    fn brake_is_clear(&self, state: &RobotState, floor: &Margins) -> bool {
+    /// True when the brake's path from each start keeps clear of `floor`.
+    fn brake_is_clear(&self, starts: &Starts, floor: &Margins) -> bool {
+        let state = &starts.on_time;
         if self.stops_within_sample(&state.theta_dot) {
-            self.stop_is_clear(&state.theta, &state.theta_dot, floor)
+            starts
+                .all()
+                .all(|s| self.stop_is_clear(&s.theta, &s.theta_dot, floor))
         } else {
             let brake = self.brake_accel(&state.theta_dot);
-            self.path_is_clear(state, &brake, floor)
+            self.clear_from(starts, &brake, floor)
         }
+    }
+
+    /// True when the path of a sample at `accel` keeps clear of `floor` from each start.
+    fn clear_from(&self, starts: &Starts, accel: &Joints, floor: &Margins) -> bool {
+        starts.all().all(|s| self.path_is_clear(s, accel, floor))
     }
 
     /// `wanted` within the input bound, and within what keeps each joint's `speedj` target
@@ -507,7 +542,7 @@ mod tests {
             theta_dot: downwards(&theta, 0.1),
         };
         let wanted = Joints::new(0.5, -0.5, 0.2, 0.0, 0.0, 0.0);
-        let out = g.shape(&state, &wanted);
+        let out = g.shape(&state, &Joints::zeros(), &wanted);
         assert_eq!(out.action, GuardAction::Passed);
         assert_eq!(out.accel, wanted);
     }
@@ -521,7 +556,7 @@ mod tests {
             theta_dot: downwards(&theta, 1.0),
         };
         assert!(state.theta_dot.amax() <= 1.5, "{}", state.theta_dot);
-        let out = g.shape(&state, &Joints::zeros());
+        let out = g.shape(&state, &Joints::zeros(), &Joints::zeros());
         assert_eq!(out.action, GuardAction::NoSafeCommand);
         // The brake: every joint decelerating in proportion, the fastest at the bound.
         assert!((out.accel.amax() - 5.0).abs() < 1e-12);
@@ -542,20 +577,24 @@ mod tests {
         };
         // The operator's hand keeps pushing down: the plan accelerates into the table.
         let wanted = state.theta_dot * (5.0 / state.theta_dot.amax());
-        let out = g.shape(&state, &wanted);
+        let out = g.shape(&state, &Joints::zeros(), &wanted);
         let GuardAction::Braked { fraction } = out.action else {
             panic!("{:?}", out.action);
         };
         assert!(fraction < 1.0);
         // Independent truth: the servo integrated in fine steps, then told to brake, keeps
         // the flange above the bound (within the tolerance and the lag's tail) ...
-        let lowest = lowest_flange(&state, &out.command);
+        // (from the state, and from where the arm is if the command acts late, the arm
+        // coasting meanwhile)
+        let late = state.after(&Joints::zeros(), LATE_COMMAND_S);
+        let lowest = lowest_flange(&state, &out.command).min(lowest_flange(&late, &out.command));
         assert!(lowest >= TABLE_BOUND - 5e-4, "lowest {lowest}");
         // ... and a few sixty-fourths more of the plan would have gone through.
         let brake = g.brake_accel(&state.theta_dot);
         let more = brake + (wanted - brake) * (fraction + 4.0 / 64.0);
         let more = g.config.servo.ramp(&state.theta_dot, &more, 0.1);
-        assert!(lowest_flange(&state, &more) < TABLE_BOUND - 1e-4);
+        let worst = lowest_flange(&state, &more).min(lowest_flange(&late, &more));
+        assert!(worst < TABLE_BOUND - 1e-4, "{worst}");
     }
 
     #[test]
@@ -566,7 +605,11 @@ mod tests {
         let mut theta_dot = Joints::zeros();
         theta_dot[0] = 1.0;
         let state = RobotState { theta, theta_dot };
-        let out = g.shape(&state, &Joints::new(2.0, 0.0, 0.0, 0.0, 0.0, 0.0));
+        let out = g.shape(
+            &state,
+            &Joints::zeros(),
+            &Joints::new(2.0, 0.0, 0.0, 0.0, 0.0, 0.0),
+        );
         assert_eq!(out.action, GuardAction::Passed);
     }
 
@@ -579,10 +622,10 @@ mod tests {
             theta_dot: Joints::zeros(),
         };
         let down = downwards(&theta, 1.0);
-        let out = g.shape(&at_rest, &(down * 2.0));
+        let out = g.shape(&at_rest, &Joints::zeros(), &(down * 2.0));
         assert!(out.action.intervened(), "{:?}", out.action);
         assert!(lowest_flange(&at_rest, &out.command) >= TABLE_BOUND - 1e-3 - 5e-4);
-        let out = g.shape(&at_rest, &(-down * 2.0));
+        let out = g.shape(&at_rest, &Joints::zeros(), &(-down * 2.0));
         assert_eq!(out.action, GuardAction::Passed);
         assert!(lowest_flange(&at_rest, &out.command) >= TABLE_BOUND - 1e-3 - 1e-6);
     }
@@ -595,7 +638,11 @@ mod tests {
         theta_dot[0] = 1.45;
         theta_dot[5] = -2.0;
         let state = RobotState { theta, theta_dot };
-        let out = g.shape(&state, &Joints::new(3.0, 0.0, 0.0, 0.0, 0.0, 9.0));
+        let out = g.shape(
+            &state,
+            &Joints::zeros(),
+            &Joints::new(3.0, 0.0, 0.0, 0.0, 0.0, 9.0),
+        );
         assert_eq!(out.action, GuardAction::Limited);
         // The target, the ramp's end led by the lag, is at the bound.
         assert!((out.command.target[0] - 1.5).abs() < 1e-12);
@@ -611,7 +658,7 @@ mod tests {
             theta,
             theta_dot: Joints::repeat(0.2),
         };
-        let out = g.shape(&state, &Joints::repeat(f64::NAN));
+        let out = g.shape(&state, &Joints::zeros(), &Joints::repeat(f64::NAN));
         assert_eq!(out.action, GuardAction::NoSafeCommand);
         assert!(out.accel.iter().all(|a| *a < 0.0));
         assert!(out.command.target.iter().all(|v| v.is_finite()));

@@ -73,6 +73,7 @@ fn no_wish_takes_the_arm_through_the_table_or_into_the_case() {
         let mut plant = SimulatedUr5::new(PlantConfig::default(), start);
         let (mut lowest_table, mut lowest_case) = (f64::INFINITY, f64::INFINITY);
         let mut random = Joints::zeros();
+        let mut running = Joints::zeros();
         for k in 0..SAMPLES {
             let state = RobotState {
                 theta: plant.q(),
@@ -88,7 +89,8 @@ fn no_wish_takes_the_arm_through_the_table_or_into_the_case() {
                     random
                 }
             };
-            let sent = guard.shape(&state, &wanted);
+            let sent = guard.shape(&state, &running, &wanted);
+            running = sent.accel;
 
             if sent.action.intervened() {
                 interventions += 1;

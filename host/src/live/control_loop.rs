@@ -108,6 +108,8 @@ pub struct LiveLoop<C, P, F, R> {
     guard: Option<CommandGuard>,
     /// What the guard did to this sample's command, for its log row.
     guarded: Option<GuardAction>,
+    /// The ramp the arm is on: the last command's acceleration (rad/s²; zero after a stop).
+    running: Joints,
     /// The hand forecast of the current (or last) sample: one pose per horizon node.
     forecast: [Pose; MAX_HORIZON],
     /// Nodes of the forecast in use: the configured horizon, at most [`MAX_HORIZON`].
@@ -164,6 +166,7 @@ impl<C: Controller, P: PoseSource, F: Forecaster, R: RobotLink> LiveLoop<C, P, F
             fallback: None,
             guard,
             guarded: None,
+            running: Joints::zeros(),
             forecast: [at_origin; MAX_HORIZON],
             horizon,
             start: Instant::now(),
@@ -210,6 +213,7 @@ impl<C: Controller, P: PoseSource, F: Forecaster, R: RobotLink> LiveLoop<C, P, F
 
     fn stop_arm(&mut self) {
         self.fallback = None;
+        self.running = Joints::zeros();
         if !self.dry_run {
             if let Err(e) = self.robot.stopj(self.config.limits.accel) {
                 log::warn!("live: stopj not sent: {e}");
@@ -297,6 +301,7 @@ impl<C: Controller, P: PoseSource, F: Forecaster, R: RobotLink> LiveLoop<C, P, F
             if self.phase != Phase::SafetyHold {
                 self.stats.safety_holds += 1;
                 self.fallback = None;
+                self.running = Joints::zeros();
                 self.set_phase(
                     Phase::SafetyHold,
                     &format!(
@@ -396,7 +401,7 @@ impl<C: Controller, P: PoseSource, F: Forecaster, R: RobotLink> LiveLoop<C, P, F
         };
         let wanted = (command - s.theta_dot) / ts;
         let guarded = match &self.guard {
-            Some(g) => g.shape(&state, &wanted),
+            Some(g) => g.shape(&state, &self.running, &wanted),
             None => {
                 self.stop_arm();
                 return (Joints::zeros(), GuardAction::NoSafeCommand);
@@ -407,6 +412,7 @@ impl<C: Controller, P: PoseSource, F: Forecaster, R: RobotLink> LiveLoop<C, P, F
             log::debug!("live: guard {}", guarded.action.as_str());
         }
         let end = s.theta_dot + guarded.accel * ts;
+        self.running = guarded.accel;
         self.stats.max_command = self.stats.max_command.max(end.amax());
         self.stats.max_command_accel = self.stats.max_command_accel.max(guarded.accel.amax());
         if !self.dry_run {

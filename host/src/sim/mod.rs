@@ -60,7 +60,14 @@ pub fn run(
     let arm = *mpc.arm();
     // The controller's model of the arm's servo is the emulated UR's, whatever the
     // simulated plant's own parameters: a real controller does not know its plant exactly.
-    let guard = CommandGuard::new(GuardConfig::of_mpc(&cfg, ServoModel::EMULATED_UR), arm);
+    let mut guard_config = GuardConfig::of_mpc(&cfg, ServoModel::EMULATED_UR);
+    // In simulated time a command acts at its sample, never late; through the emulator
+    // the state is up to one of its periods old and the command waits for the next.
+    guard_config.late_command_s = match options.arm {
+        SimArm::InProcess => 0.0,
+        SimArm::Emulator(version) => 2.0 / version.stream_hz(),
+    };
+    let guard = CommandGuard::new(guard_config, arm);
     let ts = cfg.ts;
     let steps = (options.duration / ts).round().max(0.0) as usize;
     // Storage grows with the run; reserved up front only for a run of usual length.
@@ -78,6 +85,8 @@ pub fn run(
     let mut log = Vec::with_capacity(reserved);
     let checks = options.checks_per_step.max(1);
     let mut interrupted = false;
+    // The ramp the arm is on: the last command's acceleration.
+    let mut running = teleop_core::types::Joints::zeros();
     for step in 0..steps {
         if options.stop_requested() {
             interrupted = true;
@@ -98,6 +107,7 @@ pub fn run(
             &mut mpc,
             &guard,
             options.guard,
+            &running,
             &state,
             hand.forecast(),
             on_qp,
@@ -106,6 +116,7 @@ pub fn run(
         tally.sent(&state, &control.sent, ts);
         let sent = control.sent.command;
         plant.speedj(sent.target, sent.accel);
+        running = control.sent.accel;
         // Measure the state the step started from ...
         let measured = Measurement::at(&cfg, &arm, &state, &reference);
         tally.tracked(&measured);

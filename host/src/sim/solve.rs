@@ -6,6 +6,7 @@ use std::time::Instant;
 use teleop_core::forecast::Pose;
 use teleop_core::guard::{CommandGuard, GuardAction, GuardedCommand};
 use teleop_core::mpc::{Mpc, MpcQpSolver, RobotState, StepReport};
+use teleop_core::types::Joints;
 
 /// How long an MPC step took (µs).
 #[derive(Clone, Copy, Debug)]
@@ -28,12 +29,13 @@ pub(super) struct ControlStep {
 }
 
 /// The MPC step from `state` on `forecast` and the command that follows from its first
-/// input (shaped by `guard` when `guarded`, else the plan's ramp on the guard's servo as
-/// it is), and the time both took.
+/// input (shaped by `guard` when `guarded`, the arm being on a ramp at `running`; else the
+/// plan's ramp on the guard's servo as it is), and the time both took.
 pub(super) fn timed_step(
     mpc: &mut Mpc,
     guard: &CommandGuard,
     guarded: bool,
+    running: &Joints,
     state: &RobotState,
     forecast: &[Pose],
     on_qp: &mut dyn FnMut(&MpcQpSolver),
@@ -42,7 +44,7 @@ pub(super) fn timed_step(
     let started = Instant::now();
     let report = mpc.step_observed(state, forecast, on_qp);
     let command = if guarded {
-        guard.shape(state, &report.accel)
+        guard.shape(state, running, &report.accel)
     } else {
         let config = guard.config();
         GuardedCommand {

@@ -31,7 +31,7 @@ use crate::mpc::config::{MAX_ELLIPSOIDS, MAX_PLANES, MAX_TEST_POINTS};
 use crate::mpc::{MpcConfig, RobotState};
 use crate::obstacles::{Ellipsoid, HalfSpace};
 use crate::servo::{ServoModel, SpeedCommand};
-use crate::test_points::TestPoint;
+use crate::test_points::{clearances, TestPoint};
 use crate::types::Joints;
 use heapless::Vec as FixedVec;
 
@@ -248,12 +248,6 @@ impl CommandGuard {
         self.command(state, accel, GuardAction::Braked { fraction: clear })
     }
 
-    /// True when, from `state`, the ramp at `accel` over a sample and the stop after it
-    /// keep every test point clear of its bound (or, for one already past it, no deeper).
-    pub fn brakes_clear(&self, state: &RobotState, accel: &Joints) -> bool {
-        self.path_is_clear(state, accel, &self.floor(&state.theta))
-    }
-
     fn command(&self, state: &RobotState, accel: Joints, action: GuardAction) -> GuardedCommand {
         GuardedCommand {
             accel,
@@ -366,16 +360,17 @@ impl CommandGuard {
     fn margins(&self, frames: &JointFrames) -> Margins {
         let c = &self.config;
         let mut out = Margins::new();
-        for plane in &c.planes {
-            for point in &c.type1_points {
-                let _ = out.push(plane.margin(&point.position(frames)) - point.radius);
-            }
-        }
-        for ellipsoid in &c.ellipsoids {
-            for point in &c.type2_points {
-                let _ = out.push(ellipsoid.delta(&point.position(frames)) - 1.0);
-            }
-        }
+        clearances(
+            &c.planes,
+            &c.type1_points,
+            &c.ellipsoids,
+            &c.type2_points,
+            frames,
+            // Capacity for every pair: nothing is left out.
+            |m| {
+                let _ = out.push(m);
+            },
+        );
         out
     }
 

@@ -46,6 +46,7 @@
 //! by a safety zone in practice) applies, and a denser set of points drops in as data.
 
 use crate::kinematics::{JointFrames, PointJacobian};
+use crate::obstacles::{Ellipsoid, HalfSpace};
 use crate::types::Vec3;
 
 /// A point on the arm: fixed in DH frame `frame` (0 = base, 6 = flange) at `offset` (m, in
@@ -79,6 +80,30 @@ impl TestPoint {
     pub fn position_and_jacobian(&self, frames: &JointFrames) -> (Vec3, PointJacobian) {
         let p = self.position(frames);
         (p, frames.point_jacobian(self.frame, &p))
+    }
+}
+
+/// The clearance of every test point from every obstacle with the arm at `frames`, handed
+/// to `each` in this order: every Type-1 point against every plane (m beyond the plane
+/// moved inward by the point's radius), then every Type-2 point against every ellipsoid
+/// (δ − 1). Negative past the bound.
+pub fn clearances(
+    planes: &[HalfSpace],
+    type1: &[TestPoint],
+    ellipsoids: &[Ellipsoid],
+    type2: &[TestPoint],
+    frames: &JointFrames,
+    mut each: impl FnMut(f64),
+) {
+    for plane in planes {
+        for point in type1 {
+            each(plane.margin(&point.position(frames)) - point.radius);
+        }
+    }
+    for ellipsoid in ellipsoids {
+        for point in type2 {
+            each(ellipsoid.delta(&point.position(frames)) - 1.0);
+        }
     }
 }
 

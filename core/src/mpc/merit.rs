@@ -8,6 +8,7 @@ use super::config::MpcConfig;
 use crate::forecast::Pose;
 use crate::kinematics::quaternion::align_sign;
 use crate::kinematics::{ur_manipulability, Arm, JointFrames};
+use crate::test_points::clearances;
 use crate::types::{Joints, NUM_JOINTS};
 
 /// Merit of the acceleration plan `plan` (rad/s², node 0 first; `cfg.horizon` entries)
@@ -108,16 +109,13 @@ pub(crate) fn interval_angles(
 /// (m for planes, δ units for ellipsoids; ≤ 0 when all hold).
 fn obstacle_violation(cfg: &MpcConfig, frames: &JointFrames) -> f64 {
     let mut violation = f64::NEG_INFINITY;
-    for plane in cfg.planes.iter() {
-        for point in cfg.type1_points.iter() {
-            let margin = plane.margin(&point.position(frames)) - point.radius;
-            violation = violation.max(-margin);
-        }
-    }
-    for ellipsoid in cfg.ellipsoids.iter() {
-        for point in cfg.type2_points.iter() {
-            violation = violation.max(1.0 - ellipsoid.delta(&point.position(frames)));
-        }
-    }
+    clearances(
+        &cfg.planes,
+        &cfg.type1_points,
+        &cfg.ellipsoids,
+        &cfg.type2_points,
+        frames,
+        |c| violation = violation.max(-c),
+    );
     violation
 }

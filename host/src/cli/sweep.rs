@@ -171,27 +171,21 @@ fn report(
         row(out, &clip_name(clip), &of_clip)?;
     }
     row(out, "all", &runs.iter().collect::<Vec<_>>())?;
-    let mut by_z: Vec<&SweepRun> = runs.iter().collect();
-    by_z.sort_by(|a, b| a.summary.min_type1_z_m.total_cmp(&b.summary.min_type1_z_m));
-    writeln!(
-        out,
-        "\nworst placements by lowest table z (rerun with teleop sim):"
-    )?;
-    for r in by_z.iter().take(worst) {
-        worst_line(out, r, extra)?;
-    }
-    let mut by_delta: Vec<&SweepRun> = runs.iter().collect();
-    by_delta.sort_by(|a, b| {
-        a.summary
-            .min_type2_delta
-            .total_cmp(&b.summary.min_type2_delta)
-    });
-    writeln!(
-        out,
-        "\nworst placements by lowest δ (rerun with teleop sim):"
-    )?;
-    for r in by_delta.iter().take(worst) {
-        worst_line(out, r, extra)?;
+    let lowest_z = |r: &SweepRun| r.summary.min_type1_z_m;
+    let lowest_delta = |r: &SweepRun| r.summary.min_type2_delta;
+    for (what, key) in [
+        ("table z", &lowest_z as &dyn Fn(&SweepRun) -> f64),
+        ("δ", &lowest_delta),
+    ] {
+        let mut sorted: Vec<&SweepRun> = runs.iter().collect();
+        sorted.sort_by(|a, b| key(a).total_cmp(&key(b)));
+        writeln!(
+            out,
+            "\nworst placements by lowest {what} (rerun with teleop sim):"
+        )?;
+        for r in sorted.iter().take(worst) {
+            worst_line(out, r, extra)?;
+        }
     }
     Ok(())
 }

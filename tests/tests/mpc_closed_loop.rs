@@ -296,6 +296,68 @@ fn sqp_converges_to_a_kkt_point_and_five_steps_land_close() {
     println!("worst five-step gap {worst_gap:.2e} rad/s²");
 }
 
+/// A Hessian held over a sample's SQP steps (`MpcConfig::held_hessian_tolerance`) changes
+/// the path to a sample's optimum, never the optimum: at closed-loop samples of the case
+/// study and of the fastest recorded motion, the SQP run to convergence with the Hessian
+/// held and with a fresh one at every step reaches the same first input and KKT point.
+#[test]
+fn a_held_hessian_reaches_the_same_optimum() {
+    let scenarios: Vec<Box<dyn Scenario>> = vec![
+        Box::new(PaperScenario::new()),
+        Box::new(mocap("cmu_06_14_crossover_dribble_shoot.csv")),
+    ];
+    // No work budget: it stops an SQP run to convergence.
+    let cfg = MpcConfig {
+        qp_budget: 0,
+        ..MpcConfig::paper()
+    };
+    for scenario in &scenarios {
+        let mut live = Box::new(Mpc::new(cfg.clone()).unwrap());
+        let mut checked = 0;
+        let steps = (scenario.duration() / 0.1) as usize;
+        closed_loop(
+            scenario.as_ref(),
+            steps.min(300),
+            |step, t, state, forecast| {
+                if step % 15 == 7 {
+                    let mut held = live.clone();
+                    held.set_sqp_limits(300, 1e-11);
+                    let a = held.step(state, forecast);
+                    let (kkt, _) = held.kkt_residual(state, forecast).unwrap();
+                    // The same warm start, with the Hessian of every step its own.
+                    let mut fresh = live.clone();
+                    fresh.set_sqp_limits(300, 1e-11);
+                    fresh.set_held_hessian_tolerance(0.0);
+                    let b = fresh.step(state, forecast);
+                    let (kkt_b, _) = fresh.kkt_residual(state, forecast).unwrap();
+                    println!(
+                        "{} t = {t}: held {:?} {} its kkt {kkt:e}; fresh {:?} {} its kkt {kkt_b:e}",
+                        scenario.name(),
+                        a.status,
+                        a.sqp_iterations,
+                        b.status,
+                        b.sqp_iterations
+                    );
+                    assert!(
+                        kkt < 1e-6,
+                        "{} t = {t}: KKT residual {kkt}",
+                        scenario.name()
+                    );
+                    let gap = (a.accel - b.accel).amax();
+                    assert!(
+                        gap < 1e-6,
+                        "{} t = {t}: first inputs {gap:e} rad/s² apart ({a:?} / {b:?})",
+                        scenario.name()
+                    );
+                    checked += 1;
+                }
+                live.step(state, forecast).speed_command
+            },
+        );
+        assert!(checked >= 2, "{}: {checked} samples", scenario.name());
+    }
+}
+
 /// The line search's merit and the QP model describe the same problem: at closed-loop
 /// samples of the case study, the gradient of the QP (in the plan change) equals the
 /// central difference of the merit along every input, wherever no soft constraint is near

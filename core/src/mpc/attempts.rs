@@ -1,6 +1,7 @@
 //! The QP attempts of one SQP step: the QP with only the slacks it needs (none at first),
 //! again with those its multipliers or its infeasibility call for, until none are missing.
 
+use super::node_rows::RowKind;
 use super::slacks::SlackSet;
 use super::{
     Mpc, MpcQpSolver, HARD_CHANGE_HALVES, MAX_HORIZON, NUM_JOINTS, QP_VARIABLES, SLACKS_PER_NODE,
@@ -29,10 +30,14 @@ impl Mpc {
     /// a recorded motion's soft QPs end with one or two slacks above zero. All attempts
     /// together spend at most the QP's own iteration cap, and at most `budget` half units
     /// of work.
+    ///
+    /// With `held`, H in storage is the one the solver factorized last, and its factor is
+    /// kept; attempts after the first keep it anyway (only slack columns change).
     pub(super) fn solve_qp(
         &mut self,
         warm: &WorkingSet<QP_VARIABLES>,
         budget: u32,
+        held: bool,
         on_qp: &mut dyn FnMut(&MpcQpSolver),
     ) -> (QpStatus, u32, u32) {
         let n = self.config.horizon;
@@ -47,6 +52,7 @@ impl Mpc {
         };
         let mut start = warm.clone();
         let (mut iterations, mut work) = (0, 0);
+        let mut keep = held;
         loop {
             let halves = if slacks.is_empty() {
                 HARD_CHANGE_HALVES
@@ -67,10 +73,27 @@ impl Mpc {
             for c in 0..slacks.len() {
                 laid.push(ActiveConstraint::LowerBound((nu + c) as u16));
             }
+            if keep && self.solver.keep_factorization() && held && slacks == self.solved_slacks {
+                // The same columns as the QP solved last: the joint rows and the bounds
+                // keep their normals (only the obstacle and manipulability rows are
+                // linearized anew), and so their part of the factorization.
+                let rows = &self.row_values;
+                self.solver.keep_active_set(|c| match c {
+                    ActiveConstraint::LowerRow(r) | ActiveConstraint::UpperRow(r) => {
+                        matches!(
+                            rows.kind(r as usize),
+                            RowKind::Speed { .. } | RowKind::Angle { .. }
+                        )
+                    }
+                    _ => true,
+                });
+            }
+            keep = true;
             let status = self
                 .solver
                 .solve_with_rows(&settings, Some(&laid), &mut self.row_values);
             on_qp(&self.solver);
+            self.solved_slacks = slacks;
             let its = self.solver.iterations();
             iterations += its;
             work += halves * its;

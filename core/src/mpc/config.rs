@@ -118,6 +118,15 @@ pub struct MpcConfig {
     /// number of active constraints), so a sample pressed against many constraints at once
     /// can take several times the mean within it.
     pub qp_budget: u32,
+    /// How far a step computed with a held Hessian may be from the step of the sample's
+    /// own Gauss–Newton Hessian at that plan, relative to its size (both in the metric of
+    /// H): the QP of a sample's first SQP step is factorized, and later steps keep that
+    /// factorization while each one's step stays within this bound; a step beyond it is
+    /// computed again with its own Hessian, which is then held. 0 factorizes at every
+    /// step. The fixed point of the SQP is the same either way: the gradient and the
+    /// constraints are the true ones at every step, only the model of the curvature is
+    /// older (see `held_hessian.rs`).
+    pub held_hessian_tolerance: f64,
     /// QP solver settings (its iteration cap bounds the time per SQP step).
     pub qp: Settings,
 }
@@ -167,6 +176,7 @@ impl MpcConfig {
             max_step_halvings: 4,
             hard_qp_first: true,
             qp_budget: 160,
+            held_hessian_tolerance: 0.5,
             qp: Settings::DEFAULT,
         }
     }
@@ -242,6 +252,7 @@ impl MpcConfig {
         }
         if self.sqp_iterations == 0
             || !positive(self.sqp_tolerance)
+            || !(self.held_hessian_tolerance.is_finite() && self.held_hessian_tolerance >= 0.0)
             || self.max_step_halvings > MAX_STEP_HALVINGS
         {
             return Err(ConfigError::Sqp);
@@ -299,8 +310,8 @@ pub enum ConfigError {
     Limits,
     /// A slack penalty is not positive.
     Slack,
-    /// No SQP steps, a non-positive tolerance, or more step halvings than
-    /// [`MAX_STEP_HALVINGS`].
+    /// No SQP steps, a non-positive tolerance, a negative or non-finite held-Hessian
+    /// tolerance, or more step halvings than [`MAX_STEP_HALVINGS`].
     Sqp,
     /// A QP tolerance is negative or not finite, or the QP iteration cap is 0.
     QpSettings,
@@ -329,7 +340,7 @@ impl core::fmt::Display for ConfigError {
             }
             ConfigError::Slack => "slack penalties must be positive",
             ConfigError::Sqp => {
-                "at least one SQP step, a positive tolerance and at most 60 step halvings are needed"
+                "at least one SQP step, a positive tolerance, a held-Hessian tolerance of 0 or more and at most 60 step halvings are needed"
             }
             ConfigError::QpSettings => {
                 "QP tolerances must be finite and non-negative, and the QP iteration cap positive"

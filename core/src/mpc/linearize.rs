@@ -25,20 +25,39 @@ impl Mpc {
     /// state and not at the next, and every slack column, since a QP with some of the
     /// slacks puts a row's slack in any of the first ones). A QP without slacks never reads
     /// those columns.
-    pub(super) fn build_qp(&mut self, state: &RobotState, forecast: &[Pose]) {
+    ///
+    /// With `hessian`, H is written too (the Gauss–Newton Hessian at this plan); without
+    /// it, H stays the one in storage, that of an earlier linearization (see
+    /// [`Mpc::step_observed`]), and only g, A and the bounds are new.
+    pub(super) fn build_qp(&mut self, state: &RobotState, forecast: &[Pose], hessian: bool) {
         if !self.row_pattern_scanned {
-            self.fill_qp(state, forecast, true);
+            self.fill_qp(state, forecast, true, true);
             self.solver.scan_row_pattern();
             self.row_pattern_scanned = true;
         }
-        self.fill_qp(state, forecast, false);
+        self.fill_qp(state, forecast, false, hessian);
+    }
+
+    /// Writes H for the nodes' Gauss–Newton blocks as they are now (the pose terms, the
+    /// joint speeds and inputs, the slacks' quadratic penalty).
+    pub(super) fn write_hessian(&mut self) {
+        let cfg = &self.config;
+        let n = cfg.horizon;
+        let nu = NUM_JOINTS * n;
+        let nv = nu + SLACKS_PER_NODE * n;
+        let qp = self.solver.problem_mut_same_pattern();
+        add_pose_hessian(qp, &self.nodes[..n], cfg.ts);
+        add_speed_and_input_hessian(qp, cfg, n);
+        for s in nu..nv {
+            qp.h[s][s] = cfg.slack_l2;
+        }
     }
 
     /// [`Mpc::build_qp`]'s data; with `structural`, every Cartesian row's joint gradient
     /// replaced by ones (the rows' sparsity, not their values). Rows are cleared, and the
     /// constant joint rows written, on the structural pass only: every later pass writes
     /// the Cartesian rows' entries again and every row's bounds.
-    fn fill_qp(&mut self, state: &RobotState, forecast: &[Pose], structural: bool) {
+    fn fill_qp(&mut self, state: &RobotState, forecast: &[Pose], structural: bool, hessian: bool) {
         let cfg = &self.config;
         let n = cfg.horizon;
         let ts = cfg.ts;
@@ -88,14 +107,16 @@ impl Mpc {
         debug_assert_eq!(rows.row, m);
 
         let qp = rows.qp;
-        add_pose_cost(qp, &self.nodes[..n], ts);
-        add_speed_and_input_cost(qp, cfg, &self.nodes[..n], &self.plan[..n]);
-        // The slacks: their quadratic and L1 penalties, and s ≥ 0.
+        add_pose_gradient(qp, &self.nodes[..n], ts);
+        add_speed_and_input_gradient(qp, cfg, &self.nodes[..n], &self.plan[..n]);
+        // The slacks: their L1 penalty, and s ≥ 0 (their quadratic one is H's).
         for s in nu..nv {
-            qp.h[s][s] = cfg.slack_l2;
             qp.g[s] = cfg.slack_l1;
             qp.lb[s] = 0.0;
             qp.ub[s] = f64::INFINITY;
+        }
+        if hessian {
+            self.write_hessian();
         }
     }
 }
@@ -103,7 +124,7 @@ impl Mpc {
 /// c(s) = Ts²(s − ½), the coefficient of an input in the angle change it causes s nodes
 /// later.
 #[inline]
-fn coeff(ts: f64, steps: usize) -> f64 {
+pub(super) fn coeff(ts: f64, steps: usize) -> f64 {
     ts * ts * (steps as f64 - 0.5)
 }
 
@@ -308,14 +329,9 @@ impl<const N: usize, const M: usize> RowWriter<'_, N, M> {
     }
 }
 
-/// Adds the pose terms to H's input block and to g, in Δu through the scalar
-/// coefficients. Block (j, l), j ≥ l, of the inputs of nodes j and l is
-/// Σ_{k>j} c(k−j) c(k−l) W_k; c is linear, c(k−l) = c(k−j) + Ts²(j−l), so the block is
-/// P_j + Ts²(j−l)·S_j with P_j = Σ_{k>j} c(k−j)² W_k and S_j = Σ_{k>j} c(k−j) W_k: two
-/// sums per node instead of one per block, all of positive multiples of the PSD W_k (no
-/// cancellation).
+/// Adds the pose terms' gradient to g, in Δu through the scalar coefficients.
 #[inline]
-fn add_pose_cost<const N: usize, const M: usize>(
+fn add_pose_gradient<const N: usize, const M: usize>(
     qp: &mut QpProblem<N, M>,
     nodes: &[Node],
     ts: f64,
@@ -330,6 +346,21 @@ fn add_pose_cost<const N: usize, const M: usize>(
             }
         }
     }
+}
+
+/// Writes the pose terms into H's input block, in Δu through the scalar
+/// coefficients. Block (j, l), j ≥ l, of the inputs of nodes j and l is
+/// Σ_{k>j} c(k−j) c(k−l) W_k; c is linear, c(k−l) = c(k−j) + Ts²(j−l), so the block is
+/// P_j + Ts²(j−l)·S_j with P_j = Σ_{k>j} c(k−j)² W_k and S_j = Σ_{k>j} c(k−j) W_k: two
+/// sums per node instead of one per block, all of positive multiples of the PSD W_k (no
+/// cancellation).
+#[inline]
+fn add_pose_hessian<const N: usize, const M: usize>(
+    qp: &mut QpProblem<N, M>,
+    nodes: &[Node],
+    ts: f64,
+) {
+    let n = nodes.len();
     for j in 0..n {
         let mut p = SMatrix::<f64, 6, 6>::zeros();
         let mut s = SMatrix::<f64, 6, 6>::zeros();
@@ -351,10 +382,35 @@ fn add_pose_cost<const N: usize, const M: usize>(
     }
 }
 
-/// Adds the joint speeds at the nodes and the inputs themselves to H and g, and sets the
+/// Adds the joint speeds at the nodes and the inputs themselves to H's input block (after
+/// [`add_pose_hessian`], which writes it).
+#[inline]
+fn add_speed_and_input_hessian<const N: usize, const M: usize>(
+    qp: &mut QpProblem<N, M>,
+    cfg: &MpcConfig,
+    n: usize,
+) {
+    let ts = cfg.ts;
+    let wv = cfg.weight_speed;
+    let wu = cfg.weight_accel;
+    for j in 0..n {
+        for l in 0..n {
+            let count = (n - j.max(l)) as f64;
+            for i in 0..NUM_JOINTS {
+                qp.h[j * NUM_JOINTS + i][l * NUM_JOINTS + i] += wv * ts * ts * count;
+            }
+        }
+        for i in 0..NUM_JOINTS {
+            let v = j * NUM_JOINTS + i;
+            qp.h[v][v] += wu;
+        }
+    }
+}
+
+/// Adds the joint speeds at the nodes and the inputs themselves to g, and sets the
 /// inputs' bounds (in Δu, around the plan).
 #[inline]
-fn add_speed_and_input_cost<const N: usize, const M: usize>(
+fn add_speed_and_input_gradient<const N: usize, const M: usize>(
     qp: &mut QpProblem<N, M>,
     cfg: &MpcConfig,
     nodes: &[Node],
@@ -368,15 +424,8 @@ fn add_speed_and_input_cost<const N: usize, const M: usize>(
         let later_speed_sum = nodes[j..n]
             .iter()
             .fold(Joints::zeros(), |s, nd| s + nd.theta_dot);
-        for l in 0..n {
-            let count = (n - j.max(l)) as f64;
-            for i in 0..NUM_JOINTS {
-                qp.h[j * NUM_JOINTS + i][l * NUM_JOINTS + i] += wv * ts * ts * count;
-            }
-        }
         for i in 0..NUM_JOINTS {
             let v = j * NUM_JOINTS + i;
-            qp.h[v][v] += wu;
             qp.g[v] += wv * ts * later_speed_sum[i] + wu * plan[j][i];
             qp.lb[v] = -cfg.accel_limit - plan[j][i];
             qp.ub[v] = cfg.accel_limit - plan[j][i];

@@ -51,6 +51,7 @@
 
 mod attempts;
 pub mod config;
+mod held_hessian;
 mod line_search;
 mod linearize;
 pub mod merit;
@@ -264,6 +265,8 @@ pub struct Mpc {
     /// The slacks this sample's QPs have needed so far (bit s: slack s, see
     /// [`SlackSet`]): later SQP steps start with them in.
     needed_slacks: SlackSet,
+    /// The slacks of the QP the solver solved last (its columns' layout).
+    solved_slacks: SlackSet,
     /// The working set of the last QP, in the default layout (slack s is variable
     /// 6N + s): the warm start of the next.
     working_set: WorkingSet<QP_VARIABLES>,
@@ -271,6 +274,9 @@ pub struct Mpc {
     /// (set by `fill_qp` and `lay_out_slacks`).
     row_values: NodeStateRows,
     nodes: [Node; MAX_HORIZON],
+    /// The Gauss–Newton blocks W of the nodes when H in storage was written (see
+    /// `held_hessian`).
+    held_w: [SMatrix<f64, 6, 6>; MAX_HORIZON],
     solver: MpcQpSolver,
     /// The last accepted QP solution in the full (soft) variables: input changes, then
     /// absolute slacks.
@@ -302,9 +308,11 @@ impl Mpc {
             slacks: [0.0; SLACKS_PER_NODE * MAX_HORIZON],
             has_plan: false,
             needed_slacks: SlackSet::NONE,
+            solved_slacks: SlackSet::NONE,
             working_set: WorkingSet::new(),
             row_values: NodeStateRows::new(),
             nodes: [Node::ZERO; MAX_HORIZON],
+            held_w: [Node::ZERO.w; MAX_HORIZON],
             solver: QpSolver::new(),
             qp_step: [0.0; QP_VARIABLES],
             row_pattern_scanned: false,
@@ -343,6 +351,14 @@ impl Mpc {
         }
         if tolerance > 0.0 {
             self.config.sqp_tolerance = tolerance;
+        }
+    }
+
+    /// Changes [`MpcConfig::held_hessian_tolerance`] (0: a fresh Hessian at every SQP
+    /// step); a negative or non-finite value is ignored.
+    pub fn set_held_hessian_tolerance(&mut self, tolerance: f64) {
+        if tolerance.is_finite() && tolerance >= 0.0 {
+            self.config.held_hessian_tolerance = tolerance;
         }
     }
 
@@ -460,6 +476,8 @@ impl Mpc {
         let mut spent = 0;
         // How much the last step moved the first input, the one the arm executes (rad/s²).
         let mut first_moved = f64::INFINITY;
+        // H in storage, and its factor, are those of an earlier step of this sample.
+        let mut hessian_held = false;
         for taken in 0..most {
             // Past the usual steps, go on only while the first input still moves and an
             // obstacle is near where the arm can still brake.
@@ -473,9 +491,25 @@ impl Mpc {
                 report.status = MpcStatus::WorkBudget;
                 break;
             }
-            self.build_qp(state, &forecast[..n]);
+            let hold = hessian_held && self.config.held_hessian_tolerance > 0.0;
+            self.build_qp(state, &forecast[..n], !hold);
+            if !hold {
+                self.note_hessian();
+            }
             let warm = self.working_set.clone();
-            let (qp_status, its, work) = self.solve_qp(&warm, budget - spent, on_qp);
+            let (mut qp_status, mut its, mut work) =
+                self.solve_qp(&warm, budget - spent, hold, on_qp);
+            if hold && qp_status == QpStatus::Optimal && !self.step_certified() {
+                // The held Hessian strays too far from this step's: solve the QP with its
+                // own, from where the held one ended.
+                self.write_hessian();
+                self.note_hessian();
+                let warm = self.working_set.clone();
+                let left = budget.saturating_sub(spent + work);
+                let (status, more, more_work) = self.solve_qp(&warm, left, false, on_qp);
+                (qp_status, its, work) = (status, its + more, work + more_work);
+            }
+            hessian_held = qp_status == QpStatus::Optimal;
             spent += work;
             report.sqp_iterations += 1;
             report.qp_iterations += its;
@@ -581,7 +615,7 @@ impl Mpc {
             });
         }
         let reference = self.bounded_reference(forecast);
-        self.build_qp(state, &reference[..n]);
+        self.build_qp(state, &reference[..n], true);
         self.lay_out_slacks(SlackSet::all(SLACKS_PER_NODE * n));
         let warm = self.working_set.clone();
         let status =

@@ -197,7 +197,7 @@ mod tests {
             position: Vec3::new(0.45, 0.15, 0.05),
             orientation: nalgebra::Vector4::new(0.0, 1.0, 0.0, 0.0),
         };
-        mpc.build_qp(&state, &[pose; 10]);
+        mpc.build_qp(&state, &[pose; 10], true);
         // Three slacks (node 1's Cartesian, node 3's joint, node 7's Cartesian) in the QP.
         let slacks = SlackSet::one(1)
             .union(SlackSet::one(4))

@@ -76,6 +76,8 @@ pub(crate) struct Factor<const N: usize> {
     pub n: usize,
     /// Variables from this index on have a diagonal H (see [`Factor::factorize`]).
     dense: usize,
+    /// The dense block's factor in `u` is that of a successful factorization.
+    dense_valid: bool,
     /// ñ of the candidate constraint (the last one loaded) in `pending_span`; it is zero
     /// outside, where the storage is not read.
     pending: [f64; N],
@@ -226,6 +228,7 @@ impl<const N: usize> Factor<N> {
             q: 0,
             n: 0,
             dense: 0,
+            dense_valid: false,
             pending: [0.0; N],
             pending_span: (0, 0),
             g_tilde: [0.0; N],
@@ -241,20 +244,88 @@ impl<const N: usize> Factor<N> {
     /// slacks of a soft-constrained problem, say) are factorized as the diagonal they are,
     /// and the dense work is on the leading block only.
     pub fn factorize(&mut self, h: &[[f64; N]; N], n: usize) -> Result<(), NotPositiveDefinite> {
+        self.dense_valid = false;
+        let dense = leading_dense_block(h, n);
+        self.dense = dense;
+        self.factorize_tail(h, n)?;
+        self.factorize_dense_block(h)?;
+        self.dense_valid = true;
+        Ok(())
+    }
+
+    /// The size of the dense block whose factor `u` holds, if the last factorization
+    /// succeeded.
+    pub fn dense_block(&self) -> Option<usize> {
+        self.dense_valid.then_some(self.dense)
+    }
+
+    /// Forgets the factorization (the next solve computes it).
+    pub fn forget(&mut self) {
+        self.dense_valid = false;
+    }
+
+    /// [`Factor::factorize`] for an `h` whose dense block is the one factorized last (kept
+    /// as it is) and which is diagonal from there to `n`: only that tail is factorized.
+    /// Empties the active set.
+    pub fn keep_dense_block(
+        &mut self,
+        h: &[[f64; N]; N],
+        n: usize,
+    ) -> Result<(), NotPositiveDefinite> {
+        debug_assert!(self.dense_valid && self.dense <= n);
+        debug_assert_eq!(
+            leading_dense_block(h, n),
+            self.dense,
+            "H's dense block changed size"
+        );
+        debug_assert!(self.reproduces_dense_block(h), "H's dense block changed");
+        self.factorize_tail(h, n)
+    }
+
+    /// For an `h` equal to the one factorized last and as many variables: keeps the whole
+    /// factorization, the active set with its transformed normals and R included.
+    pub fn keep_everything(&mut self, h: &[[f64; N]; N], n: usize) {
+        debug_assert!(self.dense_valid && self.n == n);
+        debug_assert!(self.reproduces_dense_block(h), "H's dense block changed");
+        debug_assert!((self.dense..n).all(|j| self.u[j][j] == crate::math::sqrt(h[j][j])));
+        let _ = (h, n);
+    }
+
+    /// True if U Uᵀ equals `h` on the dense block to rounding (the check of a kept
+    /// factorization's promise in debug builds).
+    fn reproduces_dense_block(&self, h: &[[f64; N]; N]) -> bool {
+        let d = self.dense;
+        let upper = |i: usize, k: usize| if k < i { 0.0 } else { self.u[i][k] };
+        (0..d).all(|i| {
+            (0..=i).all(|j| {
+                let uut: f64 = (i..d).map(|k| upper(i, k) * upper(j, k)).sum();
+                libm::fabs(uut - h[i][j])
+                    <= 1e-9 * (1.0 + libm::fabs(h[i][i]) + libm::fabs(h[j][j]))
+            })
+        })
+    }
+
+    /// Sets the size, empties the active set and factorizes H's diagonal tail (from
+    /// `dense` to `n`).
+    fn factorize_tail(&mut self, h: &[[f64; N]; N], n: usize) -> Result<(), NotPositiveDefinite> {
         self.n = n;
         self.q = 0;
         for (k, s) in self.slot.iter_mut().enumerate().take(n + 1) {
             *s = k as u16;
         }
-        let dense = leading_dense_block(h, n);
-        self.dense = dense;
-        for j in dense..n {
+        for j in self.dense..n {
             if !positive_pivot(h[j][j], h[j][j]) {
                 return Err(NotPositiveDefinite { pivot: j });
             }
             self.u[j][j] = crate::math::sqrt(h[j][j]);
             self.inv_diag[j] = 1.0 / self.u[j][j];
         }
+        Ok(())
+    }
+
+    /// The Cholesky factor of H's dense block (the first `dense` variables) into `u`.
+    fn factorize_dense_block(&mut self, h: &[[f64; N]; N]) -> Result<(), NotPositiveDefinite> {
+        let dense = self.dense;
         // The dense block from its last column back (right-looking): the strict lower
         // triangle of `u` holds the part of H still to factorize (the Schur complement),
         // the upper triangle receives U. Step j: U_kj = S_jk / U_jj for k ≤ j, then
@@ -314,6 +385,18 @@ impl<const N: usize> Factor<N> {
         Ok(())
     }
 
+    /// y ← U⁻¹ y in place (length n).
+    pub fn solve_u(&self, y: &mut [f64]) {
+        let n = self.n;
+        back_substitute(
+            &self.u,
+            &self.inv_diag,
+            &mut y[..n],
+            self.dense,
+            self.dense..n,
+        );
+    }
+
     /// w ← U⁻ᵀ w in place (length n; forward substitution with Uᵀ by rows of U,
     /// SOLVE_BLOCK rows at a time).
     pub fn solve_ut(&self, w: &mut [f64]) {
@@ -341,6 +424,20 @@ impl<const N: usize> Factor<N> {
         for i in dense..self.n {
             w[i] *= self.inv_diag[i];
         }
+    }
+
+    /// Loads ñ = U⁻¹ v for a dense `v` (length n) as the candidate.
+    pub fn load_vector(&mut self, v: &[f64]) {
+        let n = self.n;
+        self.pending[..n].copy_from_slice(&v[..n]);
+        self.pending_span = (0, n);
+        back_substitute(
+            &self.u,
+            &self.inv_diag,
+            &mut self.pending[..n],
+            self.dense,
+            self.dense..n,
+        );
     }
 
     /// Loads the candidate ñ = U⁻¹ (scale · row) for a row that is zero outside the
@@ -579,7 +676,8 @@ impl<const N: usize> Factor<N> {
     }
 
     /// Takes the linear cost g (length n) of the problem: stores g̃ = U⁻¹g for
-    /// [`Factor::solve_equality`]. Call after [`Factor::factorize`], before any addition.
+    /// [`Factor::solve_equality`], and each active constraint's ñᵀg̃. Call after
+    /// [`Factor::factorize`] (or [`Factor::keep_everything`]).
     pub fn set_gradient(&mut self, g: &[f64]) {
         let n = self.n;
         self.g_tilde[..n].copy_from_slice(&g[..n]);
@@ -590,6 +688,11 @@ impl<const N: usize> Factor<N> {
             self.dense,
             self.dense..n,
         );
+        for k in 0..self.q {
+            let s = self.slot[k] as usize;
+            let (a, b) = (self.span[s].0 as usize, self.span[s].1 as usize);
+            self.g_dot[s] = dot(&self.cols[s][a..b], &self.g_tilde[a..b]);
+        }
     }
 
     /// The equality-constrained minimizer of ½xᵀHx + gᵀx with n_kᵀx = b_k on the active

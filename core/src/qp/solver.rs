@@ -66,6 +66,12 @@ pub struct QpSolver<const N: usize, const M: usize> {
     pattern_dims: Option<(usize, usize)>,
     /// The caller promised that A keeps the sparsity of `pattern`.
     pattern_kept: bool,
+    /// The caller promised that H's dense block is the one the factor holds (see
+    /// [`QpSolver::keep_factorization`]); consumed by the next solve.
+    factorization_kept: bool,
+    /// The caller promised that the active constraints left in the factor keep their
+    /// normals (see [`QpSolver::keep_active_set`]); consumed by the next solve.
+    active_kept: bool,
     pub(super) row_state: [i8; M],
     /// Screening of the feasibility scan: the path length `travelled` up to which each row
     /// is known to hold (its scaled distance from its nearer side when last evaluated, plus
@@ -114,6 +120,8 @@ impl<const N: usize, const M: usize> QpSolver<N, M> {
             pattern: [RowSupport::EMPTY; M],
             pattern_dims: None,
             pattern_kept: false,
+            factorization_kept: false,
+            active_kept: false,
             row_state: [INACTIVE; M],
             row_clear_until: [f64::NEG_INFINITY; M],
             scan_rows: [0; M],
@@ -145,6 +153,9 @@ impl<const N: usize, const M: usize> QpSolver<N, M> {
         self.scan_len = 0;
         self.pattern_dims = None;
         self.pattern_kept = false;
+        self.factorization_kept = false;
+        self.active_kept = false;
+        self.factor.forget();
         self.row_state.fill(INACTIVE);
         self.bound_state.fill(INACTIVE);
         self.x.fill(0.0);
@@ -161,13 +172,90 @@ impl<const N: usize, const M: usize> QpSolver<N, M> {
     }
 
     /// The problem storage: write H, g, A and the bounds here in place, and set the sizes
-    /// with [`QpSolver::set_dims`] (or [`QpProblem::set_dims`]). Every solve refactorizes,
-    /// so anything may change between solves.
+    /// with [`QpSolver::set_dims`] (or [`QpProblem::set_dims`]). Every solve refactorizes
+    /// (unless told otherwise by [`QpSolver::keep_factorization`]), so anything may change
+    /// between solves.
     pub fn problem_mut(&mut self) -> &mut QpProblem<N, M> {
         self.status = Status::Unsolved;
         self.validated_with = None;
         self.pattern_kept = false;
+        self.factorization_kept = false;
+        self.active_kept = false;
         &mut self.problem
+    }
+
+    /// Promises that the next solve's H equals, on the dense block of the last
+    /// factorization, the H factorized then, and is diagonal beyond it (the problem may
+    /// have gained or lost trailing variables of H's diagonal tail, such as slacks); g,
+    /// A and the bounds may have changed freely. The next solve then keeps the Cholesky
+    /// factor of that block instead of computing it again: the QPs of an SQP that holds
+    /// its Hessian over several steps, or one QP solved again with more slack variables.
+    /// Returns false, and promises nothing, when there is no factorization to keep (none
+    /// yet, the last one failed, or the problem now has fewer variables than its dense
+    /// block). Call it after the last change to the problem: the next solve consumes it,
+    /// and [`QpSolver::problem_mut`] or [`QpSolver::problem_mut_same_pattern`] withdraws it. Builds
+    /// with debug assertions check the promise.
+    pub fn keep_factorization(&mut self) -> bool {
+        self.factorization_kept = self
+            .factor
+            .dense_block()
+            .is_some_and(|d| d <= self.problem.n());
+        self.factorization_kept
+    }
+
+    /// The part of √(vᵀH⁻¹v) outside the span of the active constraints of the last
+    /// solve: with ṽ = U⁻¹v (H = UUᵀ the current factorization) and Ñ the active
+    /// constraints' transformed normals, ‖ṽ − Ñ(ÑᵀÑ)⁻¹Ñᵀṽ‖. It is how far, in the metric of
+    /// H, the minimizer on the final working set moves when the linear cost g moves by v
+    /// (the multipliers take up the rest). `None` when there is no valid factorization or
+    /// `v` is shorter than n.
+    pub fn inverse_hessian_norm_off_active(&mut self, v: &[f64]) -> Option<f64> {
+        let n = self.factor.n;
+        self.factor.dense_block()?;
+        if v.len() < n {
+            return None;
+        }
+        self.factor.load_vector(v);
+        let (_, off) = self.factor.split(&mut self.rdir, &mut self.w);
+        Some(crate::math::sqrt(off))
+    }
+
+    /// After [`QpSolver::keep_factorization`], for a problem of as many variables as the last
+    /// one: promises that every active constraint c of the last solve for which
+    /// `unchanged(c)` holds has the same normal as then (the same row of A, or a bound; its
+    /// bound values may differ). Those stay in the factorization, the others leave it now,
+    /// and the next solve starts from them as they are, bringing in the entries of its warm
+    /// set that are not among them as usual: the Hessian's factor, the kept constraints'
+    /// transformed normals and their triangle R all carry over, as for an SQP whose
+    /// Hessian and joint-limit rows stay put while its obstacle rows move. Returns false,
+    /// and promises nothing, without a kept factorization or when the size changed. Call it
+    /// after the last change to the problem; the next solve consumes it.
+    pub fn keep_active_set(&mut self, unchanged: impl Fn(ActiveConstraint) -> bool) -> bool {
+        if !self.factorization_kept || self.factor.n != self.problem.n() {
+            return false;
+        }
+        for k in (0..self.factor.q).rev() {
+            if !unchanged(self.active[k]) {
+                self.drop_active(k);
+            }
+        }
+        self.active_kept = true;
+        true
+    }
+
+    /// √(vᵀH⁻¹v) for the H of the current factorization (`v` of length n; the leading
+    /// entries read): the size of a change of the linear cost g, in the metric in which it
+    /// moves the unconstrained minimizer. `None` when there is no valid factorization.
+    pub fn inverse_hessian_norm(&self, v: &[f64]) -> Option<f64> {
+        let n = self.factor.n;
+        self.factor.dense_block()?;
+        if v.len() < n {
+            return None;
+        }
+        let mut y = [0.0; N];
+        y[..n].copy_from_slice(&v[..n]);
+        self.factor.solve_u(&mut y[..n]);
+        Some(crate::math::sqrt(dot(&y[..n], &y[..n])))
     }
 
     /// [`QpSolver::problem_mut`] for data with the sparsity of the problem scanned last:
@@ -179,6 +267,8 @@ impl<const N: usize, const M: usize> QpSolver<N, M> {
     pub fn problem_mut_same_pattern(&mut self) -> &mut QpProblem<N, M> {
         self.status = Status::Unsolved;
         self.validated_with = None;
+        self.factorization_kept = false;
+        self.active_kept = false;
         self.pattern_kept = self.pattern_dims.is_some();
         &mut self.problem
     }
@@ -308,9 +398,12 @@ impl<const N: usize, const M: usize> QpSolver<N, M> {
         if let Err(status) = self.set_up(settings, rows) {
             return status;
         }
+        let hot = self.factor.q > 0;
         self.add_equalities(settings);
         if let Some(ws) = warm.filter(|ws| !ws.is_empty()) {
-            if self.equality_minimizer_is_optimal(settings, rows) {
+            // A hot start has its working set already: the minimizer on the equalities
+            // alone is no shortcut there.
+            if !hot && self.equality_minimizer_is_optimal(settings, rows) {
                 return Status::Optimal;
             }
             self.install_warm_set(ws, settings);
@@ -331,7 +424,11 @@ impl<const N: usize, const M: usize> QpSolver<N, M> {
     fn set_up<R: RowValues>(&mut self, settings: &Settings, rows: &R) -> Result<(), Status> {
         let n = self.problem.n();
         let m = self.problem.m();
-        self.factor.q = 0;
+        let kept = core::mem::take(&mut self.factorization_kept);
+        let hot = core::mem::take(&mut self.active_kept) && kept;
+        if !hot {
+            self.factor.q = 0;
+        }
         self.x[..n].fill(0.0);
         self.travelled = 0.0;
         self.row_clear_until[..m].fill(f64::NEG_INFINITY);
@@ -339,13 +436,24 @@ impl<const N: usize, const M: usize> QpSolver<N, M> {
             self.factor.n = n;
             return Err(status);
         }
-        if self.factor.factorize(&self.problem.h, n).is_err() {
+        let factorized = if hot {
+            self.factor.keep_everything(&self.problem.h, n);
+            Ok(())
+        } else if kept {
+            self.factor.keep_dense_block(&self.problem.h, n)
+        } else {
+            self.factor.factorize(&self.problem.h, n)
+        };
+        if factorized.is_err() {
             self.factor.n = n;
             return Err(Status::NumericalFailure);
         }
         self.factor.set_gradient(&self.problem.g);
         self.bound_state[..n].fill(INACTIVE);
         self.row_state[..m].fill(INACTIVE);
+        for k in 0..self.factor.q {
+            self.set_state(self.active[k], true);
+        }
         Ok(())
     }
 

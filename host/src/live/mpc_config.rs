@@ -100,6 +100,7 @@ pub fn mpc_config(c: &LiveConfig) -> Result<MpcConfig, LiveConfigError> {
         max_step_halvings: MpcConfig::paper().max_step_halvings,
         hard_qp_first: MpcConfig::paper().hard_qp_first,
         qp_budget: c.solver.qp_budget,
+        held_hessian_tolerance: MpcConfig::paper().held_hessian_tolerance,
         qp: Settings {
             max_iterations: c.solver.qp_max_iterations,
             ..Settings::DEFAULT
@@ -150,6 +151,7 @@ mod tests {
         assert_eq!(a.sqp_tolerance, b.sqp_tolerance);
         assert_eq!(a.qp, b.qp);
         assert_eq!(a.qp_budget, b.qp_budget);
+        assert_eq!(a.held_hessian_tolerance, b.held_hessian_tolerance);
         assert_eq!(a.interval_checks, b.interval_checks);
     }
 

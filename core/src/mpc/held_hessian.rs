@@ -1,0 +1,143 @@
+//! The Hessian held over a sample's SQP steps, and the certificate of a step computed
+//! with it.
+//!
+//! The Gauss–Newton Hessian of a step is a sum over the nodes of the pose error's blocks
+//! W_k = GᵀQG at the plan's predicted angles, and within one sample the plan moves little
+//! from one SQP step to the next: the first step's factorization serves the later ones.
+//! A step computed so solves the QP with the step's true gradient, rows and bounds but
+//! the held curvature: it is the true QP's exact solution for a linear cost shifted by
+//! r = (H − H_held)·d, since it meets the same constraints with the same multipliers. For a
+//! strictly convex QP the optimum moves, in the metric of H, by at most ‖r‖ in the metric
+//! of H⁻¹ when the linear cost moves by r. So ‖r‖_{H⁻¹} ≤ η‖d‖_H bounds the step's error
+//! relative to its size (the norms taken with the held H, the factor at hand, for the
+//! step's own). What changes between H and H_held is only the W_k (the speed, input
+//! and slack terms are constant), so r costs a few hundred products and one triangular
+//! solve, against a factorization per step.
+//!
+//! The SQP's fixed point does not depend on the curvature model: at a point where the
+//! step is zero the true gradient and constraints satisfy the KKT conditions, whatever
+//! positive definite H was used, and the line search on the exact merit accepts only
+//! descent. What the held curvature can cost is speed of convergence, which the bound
+//! keeps to that of an inexact Newton method with forcing term η.
+
+use super::linearize::coeff;
+use super::{Mpc, MAX_HORIZON, NUM_JOINTS, QP_VARIABLES};
+use crate::types::Joints;
+
+impl Mpc {
+    /// Remembers the nodes' Gauss–Newton blocks as those of H in storage.
+    pub(super) fn note_hessian(&mut self) {
+        let n = self.config.horizon;
+        for (held, node) in self.held_w.iter_mut().zip(&self.nodes[..n]) {
+            *held = node.w;
+        }
+    }
+
+    /// True if the last QP's step d, computed with the held H, is within
+    /// [`MpcConfig::held_hessian_tolerance`](super::MpcConfig::held_hessian_tolerance) of
+    /// the step the nodes' current blocks would give: ‖r‖ ≤ η‖d‖_H with r = (H − H_held)·d,
+    /// r measured in the metric of H⁻¹ off the span of the final working set's normals
+    /// (see the module documentation).
+    pub(super) fn step_certified(&mut self) -> bool {
+        let nu = NUM_JOINTS * self.config.horizon;
+        let mut d = [0.0; QP_VARIABLES];
+        d[..nu].copy_from_slice(&self.qp_step[..nu]);
+        let r = self.curvature_change(&d);
+        let Some(error) = self.solver.inverse_hessian_norm_off_active(&r) else {
+            return false;
+        };
+        let h = &self.solver.problem().h;
+        let size: f64 = (0..nu)
+            .map(|a| {
+                d[a] * h[a][..nu]
+                    .iter()
+                    .zip(&d[..nu])
+                    .map(|(x, y)| x * y)
+                    .sum::<f64>()
+            })
+            .sum();
+        error <= self.config.held_hessian_tolerance * crate::math::sqrt(size.max(0.0))
+    }
+
+    /// (H − H_held)·d for input changes `d` (the first 6N entries read; the slacks'
+    /// entries of the result are zero): Σ_{k>j} c(k−j) (W_k − W_k,held) δθ_k for node j's
+    /// inputs, with δθ_k = Σ_{j<k} c(k−j) d_j the angle change at node k.
+    fn curvature_change(&self, d: &[f64; QP_VARIABLES]) -> [f64; QP_VARIABLES] {
+        let n = self.config.horizon;
+        let ts = self.config.ts;
+        let mut change = [Joints::zeros(); MAX_HORIZON];
+        for k in 1..=n {
+            let mut dtheta = Joints::zeros();
+            for j in 0..k {
+                let c = coeff(ts, k - j);
+                for i in 0..NUM_JOINTS {
+                    dtheta[i] += c * d[j * NUM_JOINTS + i];
+                }
+            }
+            change[k - 1] = (self.nodes[k - 1].w - self.held_w[k - 1]) * dtheta;
+        }
+        let mut r = [0.0; QP_VARIABLES];
+        for j in 0..n {
+            for k in j + 1..=n {
+                let c = coeff(ts, k - j);
+                for i in 0..NUM_JOINTS {
+                    r[j * NUM_JOINTS + i] += c * change[k - 1][i];
+                }
+            }
+        }
+        r
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::super::{Mpc, RobotState};
+    use super::*;
+    use crate::forecast::Pose;
+    use crate::mpc::config::MpcConfig;
+    use crate::types::Vec3;
+
+    /// The structured (H − H_held)·d equals the product with the two Hessians as written
+    /// into the QP, at two plans far apart.
+    #[test]
+    fn the_curvature_change_is_the_change_of_the_written_hessian() {
+        let mut mpc = Mpc::new(MpcConfig::paper()).unwrap();
+        let state = RobotState {
+            theta: Joints::new(0.3, -1.1, 1.4, -1.9, -1.5, 0.2),
+            theta_dot: Joints::new(0.2, -0.1, 0.3, 0.1, -0.2, 0.05),
+        };
+        let pose = Pose {
+            position: Vec3::new(0.45, 0.15, 0.35),
+            orientation: nalgebra::Vector4::new(0.0, 1.0, 0.0, 0.0),
+        };
+        let nu = 60;
+        mpc.build_qp(&state, &[pose; 10], true);
+        mpc.note_hessian();
+        let held: [[f64; QP_VARIABLES]; QP_VARIABLES] = mpc.solver.problem().h;
+        for (k, u) in mpc.plan.iter_mut().enumerate() {
+            *u = Joints::from_fn(|i, _| libm::sin(0.7 * (k * 6 + i) as f64) * 2.0);
+        }
+        mpc.build_qp(&state, &[pose; 10], true);
+        let now = &mpc.solver.problem().h;
+        let d: [f64; QP_VARIABLES] = core::array::from_fn(|j| {
+            if j < nu {
+                libm::cos(1.3 * j as f64)
+            } else {
+                0.0
+            }
+        });
+        let r = mpc.curvature_change(&d);
+        let mut largest = 0.0f64;
+        for a in 0..nu {
+            let dense: f64 = (0..nu).map(|b| (now[a][b] - held[a][b]) * d[b]).sum();
+            largest = largest.max(libm::fabs(dense));
+            assert!(
+                libm::fabs(r[a] - dense) <= 1e-12 * (1.0 + libm::fabs(dense)),
+                "{a}: {} vs {dense}",
+                r[a]
+            );
+        }
+        // The plans are far apart: the curvature did change.
+        assert!(largest > 1e-3, "{largest}");
+    }
+}

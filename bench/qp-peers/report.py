@@ -29,6 +29,7 @@ SOLVERS = [  # file stem, label in the table
     ("teleop", "teleop qp --warm (ours)"),
     ("qpoases", "qpOASES 3.2 hotstart, MPC options"),
     ("daqp", "DAQP warm (working set kept)"),
+    ("teleop_reuse", "teleop qp --warm, H and A reused (ours)"),
     ("qpoases_reuse", "qpOASES hotstart, H and A reused"),
     ("daqp_reuse", "DAQP warm, H and A reused"),
     ("clarabel", "Clarabel (default tol, cold)"),

@@ -82,13 +82,22 @@ pub struct SolveOutcome {
 /// Loads `rec` into `solver` and solves it `repeat` times (at least once), warm-started
 /// from `warm` if given; the fastest solve's time is reported. Problems beyond the
 /// capacity are reported as `too_large`. On return `solver` holds the last solve.
+///
+/// With `reuse` (`spare` a solver to keep a copy in), `rec` has the H and A of the problem
+/// `solver` solved last, and every repeat keeps that solve's factorization and active set
+/// ([`QpSolver::keep_factorization`], [`QpSolver::keep_active_set`]), starting from the
+/// state the last solve left (copied before the first repeat, outside the timing).
 pub fn solve_record<const N: usize, const M: usize>(
     solver: &mut QpSolver<N, M>,
     rec: &QpRecord,
     settings: &Settings,
     warm: Option<&WorkingSet<N>>,
     repeat: usize,
+    reuse: Option<&mut QpSolver<N, M>>,
 ) -> SolveOutcome {
+    if let Some(spare) = reuse {
+        return solve_reusing(solver, spare, rec, settings, warm, repeat);
+    }
     if rec.load_into(solver.problem_mut()).is_err() {
         return SolveOutcome {
             status: SolveStatus::TooLarge,
@@ -107,11 +116,61 @@ pub fn solve_record<const N: usize, const M: usize>(
         status = solver.solve(settings, warm);
         best = best.min(start.elapsed().as_secs_f64() * 1e6);
     }
+    outcome(solver, status, best)
+}
+
+/// [`solve_record`] with `reuse`.
+fn solve_reusing<const N: usize, const M: usize>(
+    solver: &mut QpSolver<N, M>,
+    spare: &mut QpSolver<N, M>,
+    rec: &QpRecord,
+    settings: &Settings,
+    warm: Option<&WorkingSet<N>>,
+    repeat: usize,
+) -> SolveOutcome {
+    spare.clone_from(solver);
+    let mut best = f64::INFINITY;
+    let mut status = Status::Unsolved;
+    for _ in 0..repeat.max(1) {
+        solver.clone_from(spare);
+        // The same A: the same sparsity as the last scan.
+        if rec.load_into(solver.problem_mut_same_pattern()).is_err() {
+            return outcome(solver, Status::Unsolved, f64::NAN).too_large();
+        }
+        let start = Instant::now();
+        // Told, not found: the caller compared the matrices.
+        solver.keep_factorization();
+        solver.keep_active_set(|_| true);
+        status = solver.solve(settings, warm);
+        best = best.min(start.elapsed().as_secs_f64() * 1e6);
+    }
+    outcome(solver, status, best)
+}
+
+/// What `solver` ended with after a solve of status `status`, the fastest taking `best` µs.
+fn outcome<const N: usize, const M: usize>(
+    solver: &QpSolver<N, M>,
+    status: Status,
+    best: f64,
+) -> SolveOutcome {
     SolveOutcome {
         status: SolveStatus::Solved(status),
         x: solver.x().to_vec(),
         iterations: solver.iterations(),
         solve_us: best,
         objective: solver.objective(),
+    }
+}
+
+impl SolveOutcome {
+    /// The outcome of a problem beyond the capacity.
+    fn too_large(self) -> SolveOutcome {
+        SolveOutcome {
+            status: SolveStatus::TooLarge,
+            x: Vec::new(),
+            iterations: 0,
+            solve_us: 0.0,
+            objective: f64::NAN,
+        }
     }
 }

@@ -127,6 +127,7 @@ fn qp_refuses_a_gigabyte_line_after_reading_its_cap() {
         warm: false,
         repeat: 1,
         max_iterations: 100,
+        reuse_matrices: false,
     };
     let err = with_large_stack(move || {
         qp::solve_lines(&args, BufReader::new(input), "lazy", Vec::new())

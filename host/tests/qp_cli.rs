@@ -114,3 +114,47 @@ fn extreme_lines_are_answered_or_refused_with_a_message() {
     assert!(String::from_utf8_lossy(&out.stderr).contains("--repeat"));
     std::fs::remove_file(path).ok();
 }
+
+/// `--reuse-matrices` keeps the factorization and active set where consecutive QPs share H
+/// and A (the WHLIPBAL sequence of `tests/data/qp` does), and gives the solutions of the
+/// plain warm solves; without `--warm` it is refused.
+#[test]
+fn reusing_the_matrices_gives_the_same_solutions() {
+    let file = std::path::Path::new(env!("CARGO_MANIFEST_DIR"))
+        .join("../tests/data/qp/mpc_whlipbal_sequence.jsonl");
+    let run = |extra: &[&str]| {
+        let out = teleop()
+            .args(["qp", "--warm"])
+            .args(extra)
+            .arg(&file)
+            .output()
+            .unwrap();
+        assert!(
+            out.status.success(),
+            "{}",
+            String::from_utf8_lossy(&out.stderr)
+        );
+        common::json_lines(&out)
+    };
+    let plain = run(&[]);
+    let reused = run(&["--reuse-matrices", "--repeat", "3"]);
+    assert_eq!(plain.len(), reused.len());
+    assert!(plain.len() > 10);
+    for (k, (a, b)) in plain.iter().zip(&reused).enumerate() {
+        assert_eq!(b["status"], "optimal", "QP {k}");
+        let xa: Vec<f64> = serde_json::from_value(a["x"].clone()).unwrap();
+        let xb: Vec<f64> = serde_json::from_value(b["x"].clone()).unwrap();
+        let dx = xa
+            .iter()
+            .zip(&xb)
+            .fold(0.0f64, |m, (u, v)| m.max((u - v).abs()));
+        assert!(dx <= 1e-9, "QP {k}: solutions {dx:e} apart");
+    }
+    let out = teleop()
+        .args(["qp", "--reuse-matrices"])
+        .arg(&file)
+        .output()
+        .unwrap();
+    assert_eq!(out.status.code(), Some(2));
+    assert!(String::from_utf8_lossy(&out.stderr).contains("--warm"));
+}

@@ -27,7 +27,7 @@ fn solve_all(recs: Vec<QpRecord>, warm: bool) -> Vec<(String, &'static str, f64,
         let mut ws: Option<HostWorkingSet> = None;
         let mut out = Vec::new();
         for rec in &recs {
-            let o = solve_record(&mut *solver, rec, &settings, ws.as_ref(), 1);
+            let o = solve_record(&mut *solver, rec, &settings, ws.as_ref(), 1, None);
             if warm && o.status != SolveStatus::TooLarge {
                 ws = Some(solver.working_set().clone());
             }
@@ -238,10 +238,10 @@ fn an_infeasibility_found_from_a_foreign_warm_start_is_confirmed_cold() {
     with_large_stack(move || {
         let mut solver = boxed_solver();
         let settings = Settings::default();
-        let first = solve_record(&mut *solver, &blend, &settings, None, 1);
+        let first = solve_record(&mut *solver, &blend, &settings, None, 1, None);
         assert_eq!(first.status, SolveStatus::Solved(Status::Optimal));
         let ws: HostWorkingSet = solver.working_set().clone();
-        let o = solve_record(&mut *solver, &boei2, &settings, Some(&ws), 1);
+        let o = solve_record(&mut *solver, &boei2, &settings, Some(&ws), 1, None);
         assert_eq!(
             o.status,
             SolveStatus::Solved(Status::Optimal),

@@ -35,7 +35,11 @@
 //! the in-house dual active-set solver; the plan is warm-started by shifting the previous
 //! one by a node, and the QP by shifting its previous working set likewise, the new last
 //! node inheriting the rows of the node before it (and by the last SQP step's set within a
-//! sample). A step is taken whole when it lowers the exact-penalty merit of the nonlinear
+//! sample). A sample's first step factorizes its Gauss–Newton Hessian; the later steps keep
+//! that factorization, and the part of the QP's factorization that belongs to the bounds and
+//! the joint rows (whose normals never change), as long as each step so computed stays
+//! within `held_hessian_tolerance` of the step the current Hessian would give
+//! (`held_hessian`). A step is taken whole when it lowers the exact-penalty merit of the nonlinear
 //! problem ([`merit`]), else halved until it does (at most `max_step_halvings` times): full
 //! Gauss–Newton steps can otherwise cycle between two plans when the reference pulls the arm
 //! hard against a curved constraint. The loop exits early when the QP's step is below
@@ -45,7 +49,8 @@
 //!
 //! **Code.** This file holds the controller and its SQP loop. One job per module beside it:
 //! `config` the problem's numbers; `warm_start` the shift of plan and working set;
-//! `linearize` the QP of an SQP step; `attempts` its solves with the slacks it needs
+//! `linearize` the QP of an SQP step; `held_hessian` the Hessian a sample's later steps keep
+//! and the check of their steps; `attempts` its solves with the slacks it needs
 //! (`slacks` says which and where); `node_rows` the rows' values for the solver's scans;
 //! [`merit`] the exact-penalty merit and `line_search` the step taken along the QP's.
 

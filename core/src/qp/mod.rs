@@ -28,6 +28,13 @@
 //!   stays that short. Inactive rows cost one product per iteration over their nonzeros
 //!   (found once per problem, or kept from the last problem when the caller promises the
 //!   same sparsity). Variable bounds are unit normals: checking one is O(1).
+//! * A caller whose H did not change since the last solve says so
+//!   ([`QpSolver::keep_factorization`]): the Cholesky factor is kept. One whose rows also
+//!   kept their normals says which ([`QpSolver::keep_active_set`]): those active
+//!   constraints keep their transformed normals and R, the others leave by Givens rotations,
+//!   and the solve starts from what is left (a hot start, as qpOASES and DAQP offer when H
+//!   and A stay). The MPC holds a sample's first Hessian over its later SQP steps, whose
+//!   bounds and joint rows never change.
 //! * The working set is kept in range-space form (`factor.rs`): the transformed normals
 //!   Ñ of the active constraints and the triangle R with RᵀR = ÑᵀÑ, i.e. Goldfarb and
 //!   Idnani's R with Q₁ = ÑR⁻¹ left implicit. Adding a constraint costs its transform and

@@ -2,7 +2,7 @@
 //! print one JSON result line per QP (the format: `docs/file-formats.md`).
 
 use crate::numbers::{BoundedLines, LineError};
-use crate::qp_format;
+use crate::qp_format::{self, QpRecord};
 use crate::qp_run::{
     boxed_solver, solve_record, with_large_stack, HostWorkingSet, SolveStatus, HOST_QP_M, HOST_QP_N,
 };
@@ -44,6 +44,12 @@ pub struct QpArgs {
     /// Hard cap on working-set changes per QP.
     #[arg(long, default_value_t = Settings::DEFAULT.max_iterations)]
     pub max_iterations: u32,
+    /// With --warm: where a QP has the H and A of the QP before it (bit for bit; only g and
+    /// the bounds moved), keep that solve's Cholesky factor and active set instead of
+    /// setting them up again (the matrices are compared outside the timed solve, as a
+    /// caller that knows its matrices did not change would not compare them at all).
+    #[arg(long, requires = "warm")]
+    pub reuse_matrices: bool,
 }
 
 /// Longest input line `teleop qp` reads (bytes): the numbers of a QP at the solver's
@@ -139,6 +145,9 @@ pub fn solve_lines(
         ..Settings::DEFAULT
     };
     let mut solver = boxed_solver();
+    let mut spare = args.reuse_matrices.then(boxed_solver);
+    // The matrices of the QP solved last, and whether it ended optimal.
+    let mut last: Option<(QpRecord, bool)> = None;
     let mut warm: Option<HostWorkingSet> = None;
     let mut summary = QpSummary::default();
     let mut lines = BoundedLines::new(input, MAX_LINE_BYTES);
@@ -158,7 +167,22 @@ pub fn solve_lines(
             continue;
         }
         let rec = qp_format::parse_line(&line).with_context(|| format!("{name}: line {number}"))?;
-        let outcome = solve_record(&mut *solver, &rec, &settings, warm.as_ref(), args.repeat);
+        let same = last.as_ref().is_some_and(|(prev, optimal)| {
+            *optimal && prev.n == rec.n && prev.m == rec.m && prev.h == rec.h && prev.a == rec.a
+        });
+        let reuse = spare.as_deref_mut().filter(|_| same);
+        let outcome = solve_record(
+            &mut *solver,
+            &rec,
+            &settings,
+            warm.as_ref(),
+            args.repeat,
+            reuse,
+        );
+        if args.reuse_matrices {
+            let optimal = outcome.status == SolveStatus::Solved(Status::Optimal);
+            last = Some((rec.clone(), optimal));
+        }
         if args.warm && outcome.status != SolveStatus::TooLarge {
             warm = Some(solver.working_set().clone());
         }

@@ -146,22 +146,26 @@ fn a_kept_active_set_solves_as_a_fresh_one() {
     kept_solves_match_cold_ones(12, 300, Keep::ActiveSet);
 }
 
+/// A small random QP of `n` variables and `m` rows, `active` of them active at its optimum.
+fn small_qp(seed: u64, n: usize, m: usize, active: usize) -> QpRecord {
+    let spec = RandomQpSpec {
+        n,
+        m,
+        active,
+        weak: 0.0,
+        redundant: 0,
+        h_spread: 0.0,
+        row_spread: 0.0,
+        diagonal_tail: 0,
+    };
+    random_qp(&mut ChaCha8Rng::seed_from_u64(seed), &spec).0
+}
+
 #[test]
 fn nothing_is_kept_without_a_factorization() {
     with_large_stack(|| {
         let mut solver = boxed_solver();
-        let mut rng = ChaCha8Rng::seed_from_u64(13);
-        let spec = RandomQpSpec {
-            n: 5,
-            m: 3,
-            active: 2,
-            weak: 0.0,
-            redundant: 0,
-            h_spread: 0.0,
-            row_spread: 0.0,
-            diagonal_tail: 0,
-        };
-        let (rec, _) = random_qp(&mut rng, &spec);
+        let rec = small_qp(13, 5, 3, 2);
         rec.load_into(solver.problem_mut()).unwrap();
         assert!(!solver.keep_factorization(), "nothing factorized yet");
         assert!(!solver.keep_active_set(|_| true));
@@ -188,18 +192,7 @@ fn a_broken_promise_is_caught_in_debug_builds() {
 #[cfg(debug_assertions)]
 fn broken_promise() {
     let mut solver = boxed_solver();
-    let mut rng = ChaCha8Rng::seed_from_u64(14);
-    let spec = RandomQpSpec {
-        n: 6,
-        m: 4,
-        active: 3,
-        weak: 0.0,
-        redundant: 0,
-        h_spread: 0.0,
-        row_spread: 0.0,
-        diagonal_tail: 0,
-    };
-    let (rec, _) = random_qp(&mut rng, &spec);
+    let rec = small_qp(14, 6, 4, 3);
     rec.load_into(solver.problem_mut()).unwrap();
     assert_eq!(solver.solve(&Settings::default(), None), Status::Optimal);
     solver.problem_mut().h[1][1] += 1.0;

@@ -385,18 +385,6 @@ impl<const N: usize> Factor<N> {
         Ok(())
     }
 
-    /// y ← U⁻¹ y in place (length n).
-    pub fn solve_u(&self, y: &mut [f64]) {
-        let n = self.n;
-        back_substitute(
-            &self.u,
-            &self.inv_diag,
-            &mut y[..n],
-            self.dense,
-            self.dense..n,
-        );
-    }
-
     /// w ← U⁻ᵀ w in place (length n; forward substitution with Uᵀ by rows of U,
     /// SOLVE_BLOCK rows at a time).
     pub fn solve_ut(&self, w: &mut [f64]) {

@@ -193,8 +193,8 @@ impl<const N: usize, const M: usize> QpSolver<N, M> {
     /// Returns false, and promises nothing, when there is no factorization to keep (none
     /// yet, the last one failed, or the problem now has fewer variables than its dense
     /// block). Call it after the last change to the problem: the next solve consumes it,
-    /// and [`QpSolver::problem_mut`] or [`QpSolver::problem_mut_same_pattern`] withdraws it. Builds
-    /// with debug assertions check the promise.
+    /// and [`QpSolver::problem_mut`] or [`QpSolver::problem_mut_same_pattern`] withdraws
+    /// it. Builds with debug assertions check the promise.
     pub fn keep_factorization(&mut self) -> bool {
         self.factorization_kept = self
             .factor
@@ -241,21 +241,6 @@ impl<const N: usize, const M: usize> QpSolver<N, M> {
         }
         self.active_kept = true;
         true
-    }
-
-    /// √(vᵀH⁻¹v) for the H of the current factorization (`v` of length n; the leading
-    /// entries read): the size of a change of the linear cost g, in the metric in which it
-    /// moves the unconstrained minimizer. `None` when there is no valid factorization.
-    pub fn inverse_hessian_norm(&self, v: &[f64]) -> Option<f64> {
-        let n = self.factor.n;
-        self.factor.dense_block()?;
-        if v.len() < n {
-            return None;
-        }
-        let mut y = [0.0; N];
-        y[..n].copy_from_slice(&v[..n]);
-        self.factor.solve_u(&mut y[..n]);
-        Some(crate::math::sqrt(dot(&y[..n], &y[..n])))
     }
 
     /// [`QpSolver::problem_mut`] for data with the sparsity of the problem scanned last:
@@ -460,13 +445,15 @@ impl<const N: usize, const M: usize> QpSolver<N, M> {
     /// Adds the equality constraints to the working set.
     fn add_equalities(&mut self, settings: &Settings) {
         // Equalities first: they stay in the working set for good.
+        // (A hot start may have them in already.)
         for j in 0..self.problem.n() {
-            if self.problem.lb[j] == self.problem.ub[j] {
+            if self.problem.lb[j] == self.problem.ub[j] && self.bound_state[j] == INACTIVE {
                 self.force_add(ActiveConstraint::LowerBound(j as u16), settings);
             }
         }
         for i in 0..self.problem.m() {
-            if self.problem.lb_a[i] == self.problem.ub_a[i] && self.row_norm[i] > 0.0 {
+            let inactive = self.row_state[i] == INACTIVE;
+            if self.problem.lb_a[i] == self.problem.ub_a[i] && self.row_norm[i] > 0.0 && inactive {
                 self.force_add(ActiveConstraint::LowerRow(i as u16), settings);
             }
         }

@@ -184,8 +184,10 @@ fn view_sample(
 }
 
 /// The hand's forecast over the horizon, extrapolated from the hand poses seen so far: one
-/// per tracker frame ([`FRAME_PERIOD_S`] apart), as the live loop sees them.
-struct HandForecast {
+/// per tracker frame (`FRAME_PERIOD_S` apart), as the live loop sees them. Public so that
+/// a replay of [`run`]'s controller (the whole-step peer benchmark's `mpc_steps` example)
+/// plans on the very forecasts the closed loop planned on.
+pub struct HandForecast {
     predictor: LinearExtrapolation,
     /// The forecast, node 1 first; the first `horizon` poses are the MPC's.
     poses: [Pose; MAX_HORIZON],
@@ -204,7 +206,7 @@ const FRAME_PERIOD_S: f64 = 1.0 / teleop_tracker::wire::FRAME_RATE_HZ as f64;
 impl HandForecast {
     /// A forecast of nodes `ts` apart over `horizon` nodes, all at `pose` until the first
     /// reference is observed.
-    fn new(pose: Pose, ts: f64, horizon: usize) -> Self {
+    pub fn new(pose: Pose, ts: f64, horizon: usize) -> Self {
         HandForecast {
             predictor: LinearExtrapolation::default(),
             poses: [pose; MAX_HORIZON],
@@ -216,7 +218,7 @@ impl HandForecast {
 
     /// Observes the hand poses of `scenario` the tracker would have sent since the last
     /// call, up to and including the one at `t` (s), and forecasts the horizon after `t`.
-    fn observe_frames(&mut self, scenario: &dyn Scenario, t: f64) {
+    pub fn observe_frames(&mut self, scenario: &dyn Scenario, t: f64) {
         let from = self.observed_until.unwrap_or(t);
         // The frames strictly between the last observation and `t` (the sample period a whole
         // number of frame periods), then `t` itself.
@@ -232,7 +234,7 @@ impl HandForecast {
     }
 
     /// The forecast the MPC plans on.
-    fn forecast(&self) -> &[Pose] {
+    pub fn forecast(&self) -> &[Pose] {
         &self.poses[..self.horizon]
     }
 }

@@ -36,7 +36,7 @@ use teleop_core::guard::{CommandGuard, GuardConfig};
 use teleop_core::mpc::merit::merit;
 use teleop_core::mpc::{Mpc, MpcConfig, RobotState};
 use teleop_core::servo::ServoModel;
-use teleop_core::types::{Joints, Vec3};
+use teleop_core::types::Joints;
 use teleop_host::scenario::{
     default_shoulder, start_pose, PaperScenario, SampledScenario, Scenario, RECORDED_CLIPS,
 };
@@ -245,7 +245,7 @@ fn record_scenario(scenario: &dyn Scenario, args: &Args, path: &Path) -> Result<
         converged.set_sqp_limits(CONVERGED_SQP.0, CONVERGED_SQP.1);
         let conv = converged.step(&state, &forecast);
 
-        let reference: Vec<Pose> = forecast[..n].iter().map(|p| bounded(p, &cfg)).collect();
+        let reference = snapshot.reference(&forecast[..n]);
         let merit_of =
             |plan: &[Joints]| merit(&cfg, &arm, &state.theta, &state.theta_dot, &reference, plan);
         let line = json!({
@@ -334,27 +334,6 @@ fn plans(plan: &[Joints]) -> Vec<[f64; 6]> {
 /// The bits of six numbers, to compare them exactly.
 fn bits(v: &Joints) -> [u64; 6] {
     [0, 1, 2, 3, 4, 5].map(|i| v[i].to_bits())
-}
-
-/// `pose` with its position moved onto the sphere of `cfg.reference_radius` about the
-/// shoulder when outside it: the reference `Mpc::step` tracks (core's `mpc::reference`),
-/// here for the merit only.
-fn bounded(pose: &Pose, cfg: &MpcConfig) -> Pose {
-    let center = Vec3::new(0.0, 0.0, cfg.dh.d[0]);
-    let d = pose.position - center;
-    let largest = d.amax();
-    if largest == 0.0 {
-        return *pose;
-    }
-    let unit_scaled = d / largest;
-    let scaled_norm = unit_scaled.norm();
-    if largest * scaled_norm <= cfg.reference_radius {
-        return *pose;
-    }
-    Pose {
-        position: center + unit_scaled * (cfg.reference_radius / scaled_norm),
-        orientation: pose.orientation,
-    }
 }
 
 /// The `config` line: every number of the problem, for the peer to build the same one.

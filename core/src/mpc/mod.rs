@@ -585,13 +585,26 @@ impl Mpc {
             })
     }
 
-    /// The first `horizon` forecast poses, each position kept within the configured
-    /// reference radius of the shoulder (see [`MpcConfig::reference_radius`]).
+    /// The reference a sample tracks for the hand `forecast` (`forecast[k − 1]` at node k):
+    /// its first `horizon` poses (all of them when it is shorter), each position kept
+    /// within the configured reference radius of the shoulder (see
+    /// [`MpcConfig::reference_radius`]): what [`merit::merit`] is to be given to evaluate
+    /// the problem a sample solves.
+    pub fn reference(&self, forecast: &[Pose]) -> heapless::Vec<Pose, MAX_HORIZON> {
+        let shoulder = reference::shoulder(&self.config.dh);
+        forecast
+            .iter()
+            .take(self.config.horizon)
+            .map(|p| reference::within(p, &shoulder, self.config.reference_radius))
+            .collect()
+    }
+
+    /// [`Mpc::reference`] in a forecast's storage, for a forecast of at least `horizon`
+    /// poses.
     fn bounded_reference(&self, forecast: &[Pose]) -> Forecast {
         let mut out = [forecast[0]; MAX_HORIZON];
-        let shoulder = reference::shoulder(&self.config.dh);
-        for (o, p) in out.iter_mut().zip(&forecast[..self.config.horizon]) {
-            *o = reference::within(p, &shoulder, self.config.reference_radius);
+        for (o, p) in out.iter_mut().zip(self.reference(forecast)) {
+            *o = p;
         }
         out
     }

@@ -591,11 +591,10 @@ impl Mpc {
     /// [`MpcConfig::reference_radius`]): what [`merit::merit`] is to be given to evaluate
     /// the problem a sample solves.
     pub fn reference(&self, forecast: &[Pose]) -> heapless::Vec<Pose, MAX_HORIZON> {
-        let shoulder = reference::shoulder(&self.config.dh);
         forecast
             .iter()
             .take(self.config.horizon)
-            .map(|p| reference::within(p, &shoulder, self.config.reference_radius))
+            .map(|p| self.reference_pose(p))
             .collect()
     }
 
@@ -603,10 +602,16 @@ impl Mpc {
     /// poses.
     fn bounded_reference(&self, forecast: &[Pose]) -> Forecast {
         let mut out = [forecast[0]; MAX_HORIZON];
-        for (o, p) in out.iter_mut().zip(self.reference(forecast)) {
-            *o = p;
+        for (o, p) in out.iter_mut().zip(&forecast[..self.config.horizon]) {
+            *o = self.reference_pose(p);
         }
         out
+    }
+
+    /// One forecast pose as a sample tracks it (see [`Mpc::reference`]).
+    fn reference_pose(&self, pose: &Pose) -> Pose {
+        let shoulder = reference::shoulder(&self.config.dh);
+        reference::within(pose, &shoulder, self.config.reference_radius)
     }
 
     fn finish(&self, state: &RobotState, report: &mut StepReport) {

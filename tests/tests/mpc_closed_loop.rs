@@ -577,9 +577,10 @@ fn first_interval_rows_are_the_linearized_margins_between_the_nodes() {
     assert_eq!(checked, 4);
 }
 
-/// The sample's QP work budget bounds the working-set changes of every sample, SQP steps
-/// and hard-first attempts together, and the samples it cut say so; the plans stay usable
-/// (no failed step) on a recorded motion whose hardest samples need more.
+/// The sample's QP work budget bounds the work of every sample, its QPs' set-ups and
+/// working-set changes over the SQP steps and hard-first attempts together, and the samples
+/// it cut say so; the plans stay usable (no failed step) on a recorded motion whose hardest
+/// samples need more.
 #[test]
 fn the_work_budget_bounds_every_sample() {
     let scenario = mocap("cmu_02_10_wash_self.csv");
@@ -590,22 +591,23 @@ fn the_work_budget_bounds_every_sample() {
     options.mpc.qp_budget = 40;
     let mut most = 0;
     let mut cut = 0;
-    let mut soft_counted_more = false;
     let result = run(
         &scenario,
         &options,
         |r| {
             most = most.max(r.qp_work);
             cut += usize::from(r.status == MpcStatus::WorkBudget);
-            // Hard-QP changes count once, soft-QP changes 1.5 times.
+            // Hard-QP changes count once, soft-QP changes 1.5 times, and every QP's set-up
+            // besides: a unit for each solve (one at least a step), four for the first
+            // step's factorization.
+            let set_up = r.sqp_iterations + if r.sqp_iterations > 0 { 4 } else { 0 };
             assert!(
-                r.qp_iterations <= r.qp_work,
-                "{} changes, work {}",
+                r.qp_iterations + set_up <= r.qp_work,
+                "{} changes over {} SQP steps, work {}",
                 r.qp_iterations,
+                r.sqp_iterations,
                 r.qp_work
             );
-            assert!(r.qp_work <= (3 * r.qp_iterations).div_ceil(2));
-            soft_counted_more |= r.qp_work > r.qp_iterations;
         },
         &mut |_| {},
     )
@@ -613,6 +615,41 @@ fn the_work_budget_bounds_every_sample() {
     println!("budget 40: most QP work of a sample {most}, {cut} samples cut");
     assert!(most <= 40, "a sample spent {most}");
     assert!(cut > 0, "the budget never bound");
-    assert!(soft_counted_more, "no sample solved a soft QP");
+    assert_eq!(result.summary.failed_steps, 0);
+}
+
+/// The budget charges each QP's set-up, not its working-set changes alone: on the case
+/// study, whose QPs change their working sets about once a solve, a budget of a few units
+/// cuts samples that made only a couple of changes, while every sample keeps within it and
+/// takes at least its first SQP step.
+#[test]
+fn the_work_budget_counts_each_qps_set_up() {
+    let mut options = SimOptions {
+        duration: 20.0,
+        ..Default::default()
+    };
+    options.mpc.qp_budget = 8;
+    let (mut samples, mut cut, mut cut_by_set_up) = (0u32, 0u32, 0u32);
+    let result = run(
+        &PaperScenario::new(),
+        &options,
+        |r| {
+            samples += 1;
+            if r.status == MpcStatus::WorkBudget {
+                cut += 1;
+                // Changes alone would have left 6 of the 8 units unspent.
+                cut_by_set_up += u32::from(r.qp_iterations <= 2);
+            }
+            assert!(r.qp_work <= 8, "a sample spent {}", r.qp_work);
+            assert!(r.sqp_iterations >= 1, "a sample took no SQP step");
+        },
+        &mut |_| {},
+    )
+    .unwrap();
+    println!("budget 8: {cut} of {samples} samples cut, {cut_by_set_up} with two changes or fewer");
+    assert!(
+        cut_by_set_up > samples / 10,
+        "{cut_by_set_up} of {samples} cut by their set-ups"
+    );
     assert_eq!(result.summary.failed_steps, 0);
 }

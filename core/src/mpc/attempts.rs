@@ -3,17 +3,15 @@
 
 use super::node_rows::RowKind;
 use super::slacks::SlackSet;
-use super::{
-    Mpc, MpcQpSolver, HARD_CHANGE_HALVES, MAX_HORIZON, NUM_JOINTS, QP_VARIABLES, SLACKS_PER_NODE,
-    SOFT_CHANGE_HALVES,
-};
+use super::work::Work;
+use super::{Mpc, MpcQpSolver, MAX_HORIZON, NUM_JOINTS, QP_VARIABLES, SLACKS_PER_NODE};
 use crate::qp::{ActiveConstraint, Status as QpStatus, WorkingSet};
 
 impl Mpc {
     /// Solves the QP in storage (as [`Mpc::build_qp`] left it) into `qp_step`, its
     /// working set into `working_set` (both in the default layout); returns the status, the
-    /// QP iterations spent and their work (in half units of the budget, see
-    /// [`HARD_CHANGE_HALVES`]).
+    /// QP iterations spent and the work of the attempts (set-ups and changes, see
+    /// [`Work`]).
     ///
     /// With `hard_qp_first`, the QP is solved with only the slacks it needs; every other
     /// slack is fixed at zero, its column dropped. The first attempt of a sample has none
@@ -28,18 +26,20 @@ impl Mpc {
     /// SQP steps start with the slacks its earlier ones needed. A slack costs a column and,
     /// at zero, an active bound: the full soft QP of 8N variables carries 2N of both, while
     /// a recorded motion's soft QPs end with one or two slacks above zero. All attempts
-    /// together spend at most the QP's own iteration cap, and at most `budget` half units
-    /// of work.
+    /// together spend at most the QP's own iteration cap, and at most `budget` of work
+    /// beyond the first attempt's set-up (which the caller makes sure fits, with a change
+    /// to spare): an attempt whose set-up and one change no longer fit is not made, and the
+    /// last one's iterate is used as at an iteration cap.
     ///
     /// With `held`, H in storage is the one the solver factorized last, and its factor is
     /// kept; attempts after the first keep it anyway (only slack columns change).
     pub(super) fn solve_qp(
         &mut self,
         warm: &WorkingSet<QP_VARIABLES>,
-        budget: u32,
+        budget: Work,
         held: bool,
         on_qp: &mut dyn FnMut(&MpcQpSolver),
-    ) -> (QpStatus, u32, u32) {
+    ) -> (QpStatus, u32, Work) {
         let n = self.config.horizon;
         let nu = NUM_JOINTS * n;
         let all = SlackSet::all(SLACKS_PER_NODE * n);
@@ -51,28 +51,34 @@ impl Mpc {
             all
         };
         let mut start = warm.clone();
-        let (mut iterations, mut work) = (0, 0);
+        let (mut iterations, mut work) = (0, Work::NONE);
         let mut keep = held;
+        let mut first = true;
         loop {
-            let halves = if slacks.is_empty() {
-                HARD_CHANGE_HALVES
-            } else {
-                SOFT_CHANGE_HALVES
-            };
-            settings.max_iterations = cap
-                .saturating_sub(iterations)
-                .min(budget.saturating_sub(work) / halves);
-            // An attempt without every slack answers infeasibility with more slacks, whose
-            // optimum is its own whenever it is feasible: a cold re-solve to confirm the
-            // verdict would only cost time.
-            settings.confirm_infeasibility &= slacks == all;
-            self.lay_out_slacks(slacks);
+            let soft = !slacks.is_empty();
             // Every slack starts at its bound (entries already present are skipped): free,
             // it would start at −L1/L2, far below it.
             let mut laid = slacks.laid_out(&start, nu);
             for c in 0..slacks.len() {
                 laid.push(ActiveConstraint::LowerBound((nu + c) as u16));
             }
+            // Attempts after the first keep the factorization (only slack columns change).
+            let left = budget
+                .less(work)
+                .less(Work::set_up_at_most(keep, laid.len()));
+            settings.max_iterations = cap.saturating_sub(iterations).min(left.changes(soft));
+            if !first && settings.max_iterations == 0 {
+                // The slacks this attempt would bring in no longer fit: the last
+                // attempt's iterate stands, cut short.
+                self.accept_solution(self.solved_slacks, start);
+                return (QpStatus::IterationLimit, iterations, work);
+            }
+            first = false;
+            // An attempt without every slack answers infeasibility with more slacks, whose
+            // optimum is its own whenever it is feasible: a cold re-solve to confirm the
+            // verdict would only cost time.
+            settings.confirm_infeasibility &= slacks == all;
+            self.lay_out_slacks(slacks);
             if keep && self.solver.keep_factorization() && held && slacks == self.solved_slacks {
                 // The same columns as the QP solved last: the joint rows and the bounds
                 // keep their normals (only the obstacle and manipulability rows are
@@ -96,7 +102,7 @@ impl Mpc {
             self.solved_slacks = slacks;
             let its = self.solver.iterations();
             iterations += its;
-            work += halves * its;
+            work = work.plus(Work::of_solve(&self.solver, soft));
             start = slacks.in_default_layout(self.solver.working_set(), nu);
             let more = match status {
                 QpStatus::Optimal => self.slacks_wanted(slacks),
@@ -113,16 +119,31 @@ impl Mpc {
                 _ => SlackSet::NONE,
             };
             if more.is_empty() {
-                self.needed_slacks = slacks;
-                self.working_set = start;
-                let x = self.solver.x();
-                self.qp_step[..nu].copy_from_slice(&x[..nu]);
-                for s in 0..all.len() {
-                    self.qp_step[nu + s] = slacks.column(s).map_or(0.0, |c| x[nu + c]);
-                }
+                self.accept_solution(slacks, start);
                 return (status, iterations, work);
             }
             slacks = slacks.union(more);
+        }
+    }
+
+    /// The most the next SQP step's first QP attempt can cost before its first change,
+    /// with one change of the hard QP: a factorization unless the Hessian is `held`, and
+    /// every entry of its warm set (the last working set and the slacks' bounds) installed.
+    pub(super) fn step_set_up(&self, held: bool) -> Work {
+        let installs = self.working_set.len() + self.needed_slacks.len();
+        Work::set_up_at_most(held, installs).plus(Work::change(false))
+    }
+
+    /// Takes the solution in the solver, of the QP with the slacks of `slacks` and the
+    /// final working set `working_set` (in the default layout), as the QP's step.
+    fn accept_solution(&mut self, slacks: SlackSet, working_set: WorkingSet<QP_VARIABLES>) {
+        let nu = NUM_JOINTS * self.config.horizon;
+        self.needed_slacks = slacks;
+        self.working_set = working_set;
+        let x = self.solver.x();
+        self.qp_step[..nu].copy_from_slice(&x[..nu]);
+        for s in 0..SLACKS_PER_NODE * self.config.horizon {
+            self.qp_step[nu + s] = slacks.column(s).map_or(0.0, |c| x[nu + c]);
         }
     }
 

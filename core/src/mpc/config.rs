@@ -109,14 +109,14 @@ pub struct MpcConfig {
     /// argument). Off: every QP carries every slack.
     pub hard_qp_first: bool,
     /// Most QP work one sample may spend over all its SQP steps (hard-first attempts
-    /// included), in working-set changes of the hard QP; a change of the soft QP, which
-    /// costs about 1.5 times as much, counts 1.5. 0 for no limit but each QP's own cap. No
-    /// SQP step starts once the budget is spent, and a QP that reaches what is left of it
-    /// stops there (its iterate is used as on an iteration cap). Bounds the worst-case time
-    /// of a sample, together with the SQP step count: what it does not count is each QP's
-    /// fixed part (the factorization and the warm start's installs, which grow with the
-    /// number of active constraints), so a sample pressed against many constraints at once
-    /// can take several times the mean within it.
+    /// included), in working-set changes of the hard QP: each change counts one unit (1.5
+    /// for a QP with slacks), and each QP's set-up besides: one unit for a solve's fixed
+    /// part, four for a factorization of H, a fifth for each constraint installed from its
+    /// warm set. 0 for no limit but each QP's own cap. An SQP step after a sample's first
+    /// starts only while its set-up and one change still fit, and a QP that reaches what is
+    /// left stops there (its iterate is used as on an iteration cap). Bounds the QP time of
+    /// a sample, its set-ups and changes alike; the rest of an SQP step (the linearization,
+    /// the line search) is bounded by the step count.
     pub qp_budget: u32,
     /// How far a step computed with a held Hessian may be from the step of the sample's
     /// own Gauss–Newton Hessian at that plan, relative to its size (both in the metric of

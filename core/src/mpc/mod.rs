@@ -51,7 +51,8 @@
 //! `config` the problem's numbers; `warm_start` the shift of plan and working set;
 //! `linearize` the QP of an SQP step; `held_hessian` the Hessian a sample's later steps keep
 //! and the check of their steps; `attempts` its solves with the slacks it needs
-//! (`slacks` says which and where); `node_rows` the rows' values for the solver's scans;
+//! (`slacks` says which and where) and `work` what they cost against the sample's budget;
+//! `node_rows` the rows' values for the solver's scans;
 //! [`merit`] the exact-penalty merit and `line_search` the step taken along the QP's.
 
 mod attempts;
@@ -64,6 +65,7 @@ mod node_rows;
 mod reference;
 mod slacks;
 mod warm_start;
+mod work;
 
 pub use config::{
     ConfigError, Forecast, MpcConfig, MAX_HORIZON, MAX_INTERVAL_CHECKS, MAX_ROWS_PER_NODE,
@@ -79,17 +81,7 @@ use crate::types::{Joints, NUM_JOINTS};
 use nalgebra::SMatrix;
 use node_rows::{NodeStateRows, RowKind};
 use slacks::SlackSet;
-
-/// What a working-set change of the hard QP costs against the work budget
-/// ([`MpcConfig::qp_budget`]), counted in halves of the budget's unit: one unit.
-const HARD_CHANGE_HALVES: u32 = 2;
-/// What a working-set change of a QP with slacks costs, in the same halves: 1.5 units. The
-/// QP with every slack carries about twice the active constraints (their bounds among
-/// them): over the recorded motions it cost 1.6–2.3 times a hard QP per solve and 1.0–1.4
-/// times per change (CPU time, least squares over 36 runs), about 1.5 times per change with
-/// its share of the solve. A QP with only some slacks costs less, so the budget stays a
-/// bound on time.
-const SOFT_CHANGE_HALVES: u32 = 3;
+use work::Work;
 
 /// The QP solver instantiation the MPC uses.
 pub type MpcQpSolver = QpSolver<QP_VARIABLES, QP_ROWS>;
@@ -473,12 +465,8 @@ impl Mpc {
         self.kinematics_valid = true;
         let iterations = self.config.sqp_iterations;
         let most = iterations.saturating_add(self.config.sqp_extra_near_obstacles);
-        // The budget and the work spent, in half units.
-        let budget = match self.config.qp_budget {
-            0 => u32::MAX,
-            b => b.saturating_mul(2),
-        };
-        let mut spent = 0;
+        let budget = Work::budget(self.config.qp_budget);
+        let mut spent = Work::NONE;
         // How much the last step moved the first input, the one the arm executes (rad/s²).
         let mut first_moved = f64::INFINITY;
         // H in storage, and its factor, are those of an earlier step of this sample.
@@ -491,31 +479,38 @@ impl Mpc {
             {
                 break;
             }
-            // Not even one more change of the hard QP fits.
-            if spent + HARD_CHANGE_HALVES > budget {
+            let hold = hessian_held && self.config.held_hessian_tolerance > 0.0;
+            // Not even the QP's set-up and one change of the hard QP fit (a sample's first
+            // step always starts: the plan is then at least one step fresh).
+            if taken > 0 && spent.plus(self.step_set_up(hold)) > budget {
                 report.status = MpcStatus::WorkBudget;
                 break;
             }
-            let hold = hessian_held && self.config.held_hessian_tolerance > 0.0;
             self.build_qp(state, &forecast[..n], !hold);
             if !hold {
                 self.note_hessian();
             }
             let warm = self.working_set.clone();
             let (mut qp_status, mut its, mut work) =
-                self.solve_qp(&warm, budget - spent, hold, on_qp);
+                self.solve_qp(&warm, budget.less(spent), hold, on_qp);
             if hold && qp_status == QpStatus::Optimal && !self.step_certified() {
-                // The held Hessian strays too far from this step's: solve the QP with its
-                // own, from where the held one ended.
-                self.write_hessian();
-                self.note_hessian();
-                let warm = self.working_set.clone();
-                let left = budget.saturating_sub(spent + work);
-                let (status, more, more_work) = self.solve_qp(&warm, left, false, on_qp);
-                (qp_status, its, work) = (status, its + more, work + more_work);
+                if spent.plus(work).plus(self.step_set_up(false)) > budget {
+                    // No room to solve it again: the held step stands, the last of the
+                    // sample.
+                    report.status = MpcStatus::WorkBudget;
+                } else {
+                    // The held Hessian strays too far from this step's: solve the QP with
+                    // its own, from where the held one ended.
+                    self.write_hessian();
+                    self.note_hessian();
+                    let warm = self.working_set.clone();
+                    let left = budget.less(spent.plus(work));
+                    let (status, more, more_work) = self.solve_qp(&warm, left, false, on_qp);
+                    (qp_status, its, work) = (status, its + more, work.plus(more_work));
+                }
             }
             hessian_held = qp_status == QpStatus::Optimal;
-            spent += work;
+            spent = spent.plus(work);
             report.sqp_iterations += 1;
             report.qp_iterations += its;
             report.qp_iterations_max = report.qp_iterations_max.max(its);
@@ -547,15 +542,17 @@ impl Mpc {
                     .fold(0.0f64, |m, v| m.max(libm::fabs(*v)));
             report.step_fraction = alpha;
             report.last_step = step;
-            if report.status != MpcStatus::SqpIterationLimit {
-                continue;
+            match report.status {
+                MpcStatus::SqpIterationLimit => {}
+                MpcStatus::WorkBudget => break,
+                _ => continue,
             }
             if step < self.config.sqp_tolerance {
                 report.status = MpcStatus::Converged;
                 break;
             }
         }
-        report.qp_work = spent.div_ceil(2);
+        report.qp_work = spent.units();
         report.max_slack = self.slacks[..SLACKS_PER_NODE * n]
             .iter()
             .fold(0.0, |m: f64, s| m.max(*s));

@@ -101,6 +101,11 @@ pub struct QpSolver<const N: usize, const M: usize> {
     working_set: WorkingSet<N>,
     status: Status,
     pub(super) iterations: u32,
+    /// Cholesky factorizations of H's dense block in the last solve.
+    factorizations: u32,
+    /// Constraints the last solve placed in its working set without a step: equalities
+    /// and warm-set entries.
+    installs: u32,
 }
 
 impl<const N: usize, const M: usize> QpSolver<N, M> {
@@ -139,6 +144,8 @@ impl<const N: usize, const M: usize> QpSolver<N, M> {
             working_set: WorkingSet::new(),
             status: Status::Unsolved,
             iterations: 0,
+            factorizations: 0,
+            installs: 0,
         }
     }
 
@@ -319,6 +326,23 @@ impl<const N: usize, const M: usize> QpSolver<N, M> {
         self.iterations
     }
 
+    /// Cholesky factorizations of H the last solve computed: 0 when it kept the factor
+    /// ([`QpSolver::keep_factorization`]), 2 when it confirmed an infeasible warm start
+    /// cold. With [`QpSolver::installs`] and [`QpSolver::iterations`], what a caller
+    /// needs to account for a solve's work: a factorization costs about n³/6
+    /// multiply-adds.
+    pub fn factorizations(&self) -> u32 {
+        self.factorizations
+    }
+
+    /// Constraints the last solve tried to place in its working set before its first
+    /// step: the equalities and the usable entries of its warm set (a hot start's kept
+    /// constraints are not placed again; a linearly dependent entry is tried and left
+    /// out). Each costs the transform of its normal and its column of R.
+    pub fn installs(&self) -> u32 {
+        self.installs
+    }
+
     /// The last iterate (length n): the solution when the status is `Optimal`.
     pub fn x(&self) -> &[f64] {
         &self.x[..self.problem.n()]
@@ -363,6 +387,8 @@ impl<const N: usize, const M: usize> QpSolver<N, M> {
         rows: &mut R,
     ) -> Status {
         self.iterations = 0;
+        self.factorizations = 0;
+        self.installs = 0;
         self.status = self.run(settings, warm, rows);
         let warm_started = warm.is_some_and(|ws| !ws.is_empty());
         if self.status == Status::Infeasible && warm_started && settings.confirm_infeasibility {
@@ -427,6 +453,7 @@ impl<const N: usize, const M: usize> QpSolver<N, M> {
         } else if kept {
             self.factor.keep_dense_block(&self.problem.h, n)
         } else {
+            self.factorizations += 1;
             self.factor.factorize(&self.problem.h, n)
         };
         if factorized.is_err() {
@@ -688,6 +715,7 @@ impl<const N: usize, const M: usize> QpSolver<N, M> {
             return;
         }
         self.transform(c);
+        self.installs += 1;
         let q = self.factor.q;
         if !self
             .factor

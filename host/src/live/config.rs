@@ -135,7 +135,8 @@ pub struct SolverSection {
     /// Cap on QP working-set changes per SQP step.
     pub qp_max_iterations: u32,
     /// Cap on the QP work of one sample, all SQP steps together, in working-set changes of
-    /// the hard QP (a soft-QP change counts 1.5; 0: none); bounds the worst-case time of a
+    /// the hard QP (a soft-QP change counts 1.5, and each QP's set-up besides: 1 a solve, 4
+    /// a factorization, 0.2 a constraint installed; 0: none); bounds the QP time of a
     /// sample.
     pub qp_budget: u32,
     /// Instants inside the first interval at which the table and case constraints are

@@ -13,7 +13,7 @@
 //!
 //! [`MpcConfig::qp_budget`]: super::MpcConfig::qp_budget
 
-use super::MpcQpSolver;
+use crate::qp::QpSolver;
 
 /// Tenths in a unit of the budget.
 pub(super) const PER_UNIT: u32 = 10;
@@ -66,7 +66,10 @@ impl Work {
     }
 
     /// What the solve just done by `solver` cost, a QP with (`soft`) or without slacks.
-    pub(super) fn of_solve(solver: &MpcQpSolver, soft: bool) -> Work {
+    pub(super) fn of_solve<const N: usize, const M: usize>(
+        solver: &QpSolver<N, M>,
+        soft: bool,
+    ) -> Work {
         let set_up = SOLVE
             .saturating_add(FACTORIZATION.saturating_mul(solver.factorizations()))
             .saturating_add(INSTALL.saturating_mul(solver.installs()));

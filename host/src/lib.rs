@@ -5,6 +5,7 @@
 #![warn(missing_docs)]
 
 pub mod cli;
+pub mod interrupt;
 pub mod live;
 pub mod log_csv;
 pub mod numbers;

@@ -6,6 +6,7 @@
 
 use crate::cli::ros2;
 use crate::cli::view::{LiveView, ViewFlags};
+use crate::interrupt::{Interrupt, Interrupts};
 use crate::live::config::LiveConfig;
 use crate::live::forecast::LinearForecaster;
 use crate::live::mpc_controller::MpcController;
@@ -19,7 +20,7 @@ use clap::Args;
 use std::path::{Path, PathBuf};
 use std::sync::atomic::Ordering;
 use std::sync::Arc;
-use std::time::Duration;
+use std::time::{Duration, Instant};
 use teleop_tracker_host::TrackerLink;
 use teleop_ur::client::{ClientConfig, CommandPath, ReconnectingClient};
 
@@ -278,12 +279,17 @@ where
     let operator = Arc::new(Operator::default());
     {
         let op = operator.clone();
-        ctrlc::set_handler(move || {
-            if op.stop.swap(true, Ordering::SeqCst) {
+        let mut interrupts = Interrupts::default();
+        ctrlc::set_handler(move || match interrupts.on_interrupt(Instant::now()) {
+            Interrupt::End => {
+                op.stop.store(true, Ordering::SeqCst);
+                eprintln!("interrupt: controlled stop (press Ctrl-C again to exit at once)");
+            }
+            Interrupt::Repeated => {}
+            Interrupt::Exit => {
                 eprintln!("second interrupt: exiting now");
                 std::process::exit(130);
             }
-            eprintln!("interrupt: controlled stop (press Ctrl-C again to exit at once)");
         })
         .context("installing the Ctrl-C handler")?;
     }

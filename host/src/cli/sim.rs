@@ -2,6 +2,7 @@
 
 use crate::cli::ros2;
 use crate::cli::view::{LiveView, ViewFlags};
+use crate::interrupt::{Interrupt, Interrupts};
 use crate::live::config::{MAX_PLACEMENT_M, MAX_SCALE, MIN_SCALE};
 use crate::pacing::Pacing;
 use crate::plot::{figure, Panel, Series};
@@ -17,6 +18,7 @@ use std::io::{BufWriter, Write};
 use std::path::{Path, PathBuf};
 use std::sync::atomic::{AtomicBool, Ordering};
 use std::sync::Arc;
+use std::time::Instant;
 use teleop_core::mpc::MpcQpSolver;
 use teleop_core::types::Vec3;
 
@@ -199,13 +201,16 @@ pub fn run_cli(args: &SimArgs) -> Result<()> {
     let stop = Arc::new(AtomicBool::new(false));
     {
         let stop = stop.clone();
-        if let Err(e) = ctrlc::set_handler(move || {
-            if stop.swap(true, Ordering::SeqCst) {
-                std::process::exit(130);
+        let mut interrupts = Interrupts::default();
+        if let Err(e) = ctrlc::set_handler(move || match interrupts.on_interrupt(Instant::now()) {
+            Interrupt::End => {
+                stop.store(true, Ordering::SeqCst);
+                eprintln!(
+                    "interrupt: ending the simulation and writing what it has (again to exit at once)"
+                );
             }
-            eprintln!(
-                "interrupt: ending the simulation and writing what it has (again to exit at once)"
-            );
+            Interrupt::Repeated => {}
+            Interrupt::Exit => std::process::exit(130),
         }) {
             log::debug!("no Ctrl-C handler for sim: {e}");
         }

@@ -99,13 +99,7 @@ pub fn solve_record<const N: usize, const M: usize>(
         return solve_reusing(solver, spare, rec, settings, warm, repeat);
     }
     if rec.load_into(solver.problem_mut()).is_err() {
-        return SolveOutcome {
-            status: SolveStatus::TooLarge,
-            x: Vec::new(),
-            iterations: 0,
-            solve_us: 0.0,
-            objective: f64::NAN,
-        };
+        return SolveOutcome::too_large();
     }
     let mut best = f64::INFINITY;
     let mut status = Status::Unsolved;
@@ -135,7 +129,7 @@ fn solve_reusing<const N: usize, const M: usize>(
         solver.clone_from(spare);
         // The same A: the same sparsity as the last scan.
         if rec.load_into(solver.problem_mut_same_pattern()).is_err() {
-            return outcome(solver, Status::Unsolved, f64::NAN).too_large();
+            return SolveOutcome::too_large();
         }
         let start = Instant::now();
         // Told, not found: the caller compared the matrices.
@@ -164,7 +158,7 @@ fn outcome<const N: usize, const M: usize>(
 
 impl SolveOutcome {
     /// The outcome of a problem beyond the capacity.
-    fn too_large(self) -> SolveOutcome {
+    fn too_large() -> SolveOutcome {
         SolveOutcome {
             status: SolveStatus::TooLarge,
             x: Vec::new(),

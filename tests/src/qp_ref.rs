@@ -118,6 +118,24 @@ pub struct RandomQpSpec {
     pub diagonal_tail: usize,
 }
 
+impl RandomQpSpec {
+    /// A well-conditioned QP of `n` variables and `m` rows, `active` of them active at the
+    /// optimum with positive multipliers: no weak or redundant rows, no spread of scales, a
+    /// dense H.
+    pub fn plain(n: usize, m: usize, active: usize) -> RandomQpSpec {
+        RandomQpSpec {
+            n,
+            m,
+            active,
+            weak: 0.0,
+            redundant: 0,
+            h_spread: 0.0,
+            row_spread: 0.0,
+            diagonal_tail: 0,
+        }
+    }
+}
+
 fn normal(rng: &mut ChaCha8Rng) -> f64 {
     let u1: f64 = rng.random::<f64>().max(1e-300);
     let u2: f64 = rng.random();

@@ -183,7 +183,7 @@ fn warm_start_from_the_optimal_working_set_takes_at_most_one_iteration() {
             let n = rng.random_range(1..=80usize);
             let m = rng.random_range(0..=200usize);
             let active = rng.random_range(0..=n);
-            let (rec, _) = random_qp(&mut rng, &plain_spec(n, m, active));
+            let (rec, _) = random_qp(&mut rng, &RandomQpSpec::plain(n, m, active));
             rec.load_into(solver.problem_mut()).unwrap();
             assert_eq!(solver.solve(&Settings::default(), None), Status::Optimal);
             let x_cold = solver.x().to_vec();
@@ -446,21 +446,6 @@ fn solves_are_deterministic_and_reset_clears_in_place() {
     });
 }
 
-/// A well-conditioned random QP of n variables and m rows, `active` of them active at the
-/// optimum with positive multipliers.
-fn plain_spec(n: usize, m: usize, active: usize) -> RandomQpSpec {
-    RandomQpSpec {
-        n,
-        m,
-        active,
-        weak: 0.0,
-        redundant: 0,
-        h_spread: 0.0,
-        row_spread: 0.0,
-        diagonal_tail: 0,
-    }
-}
-
 /// `distance_bound` is a true bound: after a solve, perturb the gradient (the constraints,
 /// hence the feasibility of the old optimum, unchanged), and the bound from the old
 /// optimum and multipliers with H's exact smallest eigenvalue covers the distance to the
@@ -475,7 +460,7 @@ fn distance_bound_covers_the_distance_to_the_new_optimum() {
         for case in 0..300 {
             let n = rng.random_range(2..=40usize);
             let m = rng.random_range(0..=60usize);
-            let spec = plain_spec(n, m, rng.random_range(0..=n));
+            let spec = RandomQpSpec::plain(n, m, rng.random_range(0..=n));
             let (rec, _) = random_qp(&mut rng, &spec);
             let modulus = smallest_eigenvalue_from_below(&rec.h, n);
             rec.load_into(solver.problem_mut()).unwrap();
@@ -536,7 +521,7 @@ fn distance_bound_uses_the_multipliers_passed() {
         for case in 0..50 {
             let n = rng.random_range(2..=30usize);
             let m = rng.random_range(1..=40usize);
-            let spec = plain_spec(n, m, rng.random_range(1..=n.min(m)));
+            let spec = RandomQpSpec::plain(n, m, rng.random_range(1..=n.min(m)));
             let (rec, _) = random_qp(&mut rng, &spec);
             rec.load_into(solver.problem_mut()).unwrap();
             assert_eq!(solver.solve(&settings, None), Status::Optimal);

@@ -74,15 +74,12 @@ fn kept_solves_match_cold_ones(seed: u64, cases: usize, keep: Keep) {
         for case in 0..cases {
             let n = rng.random_range(2..=80usize);
             let m = rng.random_range(0..=200usize);
+            // Drawn in this order: the cases stay those the test has always run.
+            let active = rng.random_range(0..=n);
+            let diagonal_tail = rng.random_range(0..=n / 4);
             let spec = RandomQpSpec {
-                n,
-                m,
-                active: rng.random_range(0..=n),
-                weak: 0.0,
-                redundant: 0,
-                h_spread: 0.0,
-                row_spread: 0.0,
-                diagonal_tail: rng.random_range(0..=n / 4),
+                diagonal_tail,
+                ..RandomQpSpec::plain(n, m, active)
             };
             let (rec, _) = random_qp(&mut rng, &spec);
             rec.load_into(solver.problem_mut()).unwrap();
@@ -148,17 +145,11 @@ fn a_kept_active_set_solves_as_a_fresh_one() {
 
 /// A small random QP of `n` variables and `m` rows, `active` of them active at its optimum.
 fn small_qp(seed: u64, n: usize, m: usize, active: usize) -> QpRecord {
-    let spec = RandomQpSpec {
-        n,
-        m,
-        active,
-        weak: 0.0,
-        redundant: 0,
-        h_spread: 0.0,
-        row_spread: 0.0,
-        diagonal_tail: 0,
-    };
-    random_qp(&mut ChaCha8Rng::seed_from_u64(seed), &spec).0
+    random_qp(
+        &mut ChaCha8Rng::seed_from_u64(seed),
+        &RandomQpSpec::plain(n, m, active),
+    )
+    .0
 }
 
 #[test]

@@ -450,7 +450,7 @@ impl Mpc {
             }
             return report;
         }
-        let reference = self.bounded_reference(forecast);
+        let reference = self.reference(forecast);
         let forecast = &reference[..n];
         let buffer = &mut self.kinematics[self.current];
         let mut current_merit = merit::merit_seeing_frames(
@@ -595,16 +595,6 @@ impl Mpc {
             .collect()
     }
 
-    /// [`Mpc::reference`] in a forecast's storage, for a forecast of at least `horizon`
-    /// poses.
-    fn bounded_reference(&self, forecast: &[Pose]) -> Forecast {
-        let mut out = [forecast[0]; MAX_HORIZON];
-        for (o, p) in out.iter_mut().zip(&forecast[..self.config.horizon]) {
-            *o = self.reference_pose(p);
-        }
-        out
-    }
-
     /// One forecast pose as a sample tracks it (see [`Mpc::reference`]).
     fn reference_pose(&self, pose: &Pose) -> Pose {
         let shoulder = reference::shoulder(&self.config.dh);
@@ -634,7 +624,7 @@ impl Mpc {
                 horizon: n,
             });
         }
-        let reference = self.bounded_reference(forecast);
+        let reference = self.reference(forecast);
         self.build_qp(state, &reference[..n], true);
         self.lay_out_slacks(SlackSet::all(SLACKS_PER_NODE * n));
         let warm = self.working_set.clone();

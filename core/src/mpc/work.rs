@@ -57,12 +57,7 @@ impl Work {
     /// `kept`, and `installs` constraints placed from its warm set at most.
     pub(super) fn set_up_at_most(kept: bool, installs: usize) -> Work {
         let installs = u32::try_from(installs).unwrap_or(u32::MAX);
-        let factorization = if kept { 0 } else { FACTORIZATION };
-        Work(
-            SOLVE
-                .saturating_add(factorization)
-                .saturating_add(INSTALL.saturating_mul(installs)),
-        )
+        Work::set_up(u32::from(!kept), installs)
     }
 
     /// What the solve just done by `solver` cost, a QP with (`soft`) or without slacks.
@@ -70,12 +65,17 @@ impl Work {
         solver: &QpSolver<N, M>,
         soft: bool,
     ) -> Work {
-        let set_up = SOLVE
-            .saturating_add(FACTORIZATION.saturating_mul(solver.factorizations()))
-            .saturating_add(INSTALL.saturating_mul(solver.installs()));
-        Work(set_up).plus(Work(
-            Work::change(soft).0.saturating_mul(solver.iterations()),
-        ))
+        let changes = Work(Work::change(soft).0.saturating_mul(solver.iterations()));
+        Work::set_up(solver.factorizations(), solver.installs()).plus(changes)
+    }
+
+    /// A solve's set-up with `factorizations` of H and `installs` constraints installed.
+    fn set_up(factorizations: u32, installs: u32) -> Work {
+        Work(
+            SOLVE
+                .saturating_add(FACTORIZATION.saturating_mul(factorizations))
+                .saturating_add(INSTALL.saturating_mul(installs)),
+        )
     }
 
     /// The sum of two works.

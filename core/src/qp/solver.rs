@@ -103,8 +103,8 @@ pub struct QpSolver<const N: usize, const M: usize> {
     pub(super) iterations: u32,
     /// Cholesky factorizations of H's dense block in the last solve.
     factorizations: u32,
-    /// Constraints the last solve placed in its working set without a step: equalities
-    /// and warm-set entries.
+    /// Constraints the last solve tried to place in its working set without a step:
+    /// equalities and warm-set entries (see [`QpSolver::installs`]).
     installs: u32,
 }
 

@@ -40,8 +40,9 @@ struct Rig {
     op: Arc<Operator>,
     log: MemoryLog,
     arm: Arm,
-    /// (time since the rig started (s), tool position (m), largest |θ̇| (rad/s)) every 5 ms.
-    samples: Vec<(f64, Vec3, f64)>,
+    /// Every 5 ms: (time since the rig started (s), the emulator's own clock (s), tool
+    /// position (m), largest |θ̇| (rad/s)), the last three read together under its lock.
+    samples: Vec<(f64, f64, Vec3, f64)>,
     t0: Instant,
 }
 
@@ -100,23 +101,26 @@ impl Rig {
             assert!(self.lp.step());
             next += ts;
             while let Some(left) = next.checked_duration_since(Instant::now()) {
-                let qd: Joints = self.emu.with_world(|w| w.plant.qd());
-                let sample = (self.now(), self.tool(), qd.amax());
-                self.samples.push(sample);
+                let now = self.now();
+                let (clock, q, qd): (f64, Joints, Joints) =
+                    self.emu.with_world(|w| (w.time, w.plant.q(), w.plant.qd()));
+                let tool = self.arm.frames(&q).ee_position();
+                self.samples.push((now, clock, tool, qd.amax()));
                 std::thread::sleep(left.min(Duration::from_millis(5)));
             }
         }
     }
 
-    /// Peak tool speed (m/s, from successive tool positions) and peak |θ̇| over
+    /// Peak tool speed (m/s, from successive tool positions over the emulator's own clock,
+    /// so a late sample on a loaded machine does not read as a spike) and peak |θ̇| over
     /// [from, to] s of the rig's time.
     fn peaks(&self, from: f64, to: f64) -> (f64, f64) {
         let mut tool_speed = 0.0f64;
         let mut joint_speed = 0.0f64;
         for w in self.samples.windows(2) {
-            let ((t0, p0, _), (t1, p1, qd)) = (w[0], w[1]);
-            if t0 >= from && t1 <= to && t1 - t0 > 1e-3 {
-                tool_speed = tool_speed.max((p1 - p0).norm() / (t1 - t0));
+            let ((t0, c0, p0, _), (t1, c1, p1, qd)) = (w[0], w[1]);
+            if t0 >= from && t1 <= to && c1 - c0 > 1e-3 {
+                tool_speed = tool_speed.max((p1 - p0).norm() / (c1 - c0));
                 joint_speed = joint_speed.max(qd);
             }
         }

@@ -43,7 +43,7 @@
 //! problem ([`merit`]), else halved until it does (at most `max_step_halvings` times): full
 //! Gauss–Newton steps can otherwise cycle between two plans when the reference pulls the arm
 //! hard against a curved constraint. The loop exits early when the QP's step is below
-//! `sqp_tolerance`, or when the sample's QP work budget is spent ([`MpcConfig::qp_budget`]:
+//! `sqp_tolerance` (that last step taken whole, unchecked), or when the sample's QP work budget is spent ([`MpcConfig::qp_budget`]:
 //! it bounds the worst-case time of a sample). No inverse kinematics anywhere: the optimizer
 //! works on joint angles.
 //!
@@ -533,8 +533,22 @@ impl Mpc {
                     break;
                 }
             }
-            let (alpha, trial_merit) = self.line_search(state, &forecast[..n], current_merit);
-            current_merit = trial_merit;
+            let whole = self.qp_step[..NUM_JOINTS * n]
+                .iter()
+                .fold(0.0f64, |m, v| m.max(libm::fabs(*v)));
+            let alpha = if report.status == MpcStatus::SqpIterationLimit
+                && whole < self.config.sqp_tolerance
+            {
+                // The step that ends a converged sample moves no input by as much as the
+                // tolerance: it is taken whole without the merit's check, which nothing
+                // after it would read (the next sample linearizes afresh).
+                self.kinematics_valid = false;
+                1.0
+            } else {
+                let (alpha, trial_merit) = self.line_search(state, &forecast[..n], current_merit);
+                current_merit = trial_merit;
+                alpha
+            };
             let step = self.apply_step(alpha);
             first_moved = alpha
                 * self.qp_step[..NUM_JOINTS]

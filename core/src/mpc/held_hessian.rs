@@ -42,30 +42,24 @@ impl Mpc {
         let nu = NUM_JOINTS * self.config.horizon;
         let mut d = [0.0; QP_VARIABLES];
         d[..nu].copy_from_slice(&self.qp_step[..nu]);
-        let r = self.curvature_change(&d);
+        let (r, size) = self.curvature_change(&d);
         let Some(error) = self.solver.inverse_hessian_norm_off_active(&r) else {
             return false;
         };
-        let h = &self.solver.problem().h;
-        let size: f64 = (0..nu)
-            .map(|a| {
-                d[a] * h[a][..nu]
-                    .iter()
-                    .zip(&d[..nu])
-                    .map(|(x, y)| x * y)
-                    .sum::<f64>()
-            })
-            .sum();
         error <= self.config.held_hessian_tolerance * crate::math::sqrt(size.max(0.0))
     }
 
     /// (H − H_held)·d for input changes `d` (the first 6N entries read; the slacks'
     /// entries of the result are zero): Σ_{k>j} c(k−j) (W_k − W_k,held) δθ_k for node j's
-    /// inputs, with δθ_k = Σ_{j<k} c(k−j) d_j the angle change at node k.
-    fn curvature_change(&self, d: &[f64; QP_VARIABLES]) -> [f64; QP_VARIABLES] {
+    /// inputs, with δθ_k = Σ_{j<k} c(k−j) d_j the angle change at node k; and ‖d‖²_H of the
+    /// held H by its terms, Σ_k δθ_kᵀ W_k,held δθ_k + w_v Σ_k ‖Ts Σ_{j<k} d_j‖² + w_u ‖d‖²,
+    /// which is dᵀH_held d without the dense product.
+    fn curvature_change(&self, d: &[f64; QP_VARIABLES]) -> ([f64; QP_VARIABLES], f64) {
         let n = self.config.horizon;
         let ts = self.config.ts;
         let mut change = [Joints::zeros(); MAX_HORIZON];
+        let mut size = 0.0;
+        let mut speed = Joints::zeros();
         for k in 1..=n {
             let mut dtheta = Joints::zeros();
             for j in 0..k {
@@ -74,8 +68,14 @@ impl Mpc {
                     dtheta[i] += c * d[j * NUM_JOINTS + i];
                 }
             }
-            change[k - 1] = (self.nodes[k - 1].w - self.held_w[k - 1]) * dtheta;
+            for i in 0..NUM_JOINTS {
+                speed[i] += ts * d[(k - 1) * NUM_JOINTS + i];
+            }
+            let held = &self.held_w[k - 1];
+            size += dtheta.dot(&(held * dtheta)) + self.config.weight_speed * speed.norm_squared();
+            change[k - 1] = (self.nodes[k - 1].w - held) * dtheta;
         }
+        size += self.config.weight_accel * d[..NUM_JOINTS * n].iter().map(|v| v * v).sum::<f64>();
         let mut r = [0.0; QP_VARIABLES];
         for j in 0..n {
             for k in j + 1..=n {
@@ -85,7 +85,7 @@ impl Mpc {
                 }
             }
         }
-        r
+        (r, size)
     }
 }
 
@@ -126,7 +126,15 @@ mod tests {
                 0.0
             }
         });
-        let r = mpc.curvature_change(&d);
+        let (r, size) = mpc.curvature_change(&d);
+        // ‖d‖²_H of the held H by its terms is the dense product's.
+        let dense_size: f64 = (0..nu)
+            .map(|a| d[a] * (0..nu).map(|b| held[a][b] * d[b]).sum::<f64>())
+            .sum();
+        assert!(
+            libm::fabs(size - dense_size) <= 1e-12 * dense_size,
+            "{size} vs {dense_size}"
+        );
         let mut largest = 0.0f64;
         for a in 0..nu {
             let dense: f64 = (0..nu).map(|b| (now[a][b] - held[a][b]) * d[b]).sum();

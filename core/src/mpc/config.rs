@@ -97,9 +97,11 @@ pub struct MpcConfig {
     /// and cost about as much as the first five each (`bench/README.md`).
     pub sqp_extra_near_obstacles: usize,
     /// Early exit when the largest change of any planned acceleration is below this
-    /// (rad/s²).
+    /// (rad/s²). That last step is taken whole, without the line search (which could only
+    /// shorten it by less than this), so keep it small against the input bound.
     pub sqp_tolerance: f64,
-    /// Line search of each SQP step: when the full step raises the exact-penalty merit,
+    /// Line search of each SQP step but a converged sample's last (see
+    /// [`MpcConfig::sqp_tolerance`]): when the full step raises the exact-penalty merit,
     /// it is halved up to this many times (0: always take full steps; at most
     /// [`MAX_STEP_HALVINGS`]).
     pub max_step_halvings: u32,

@@ -12,12 +12,12 @@
 //! relative to its size (the norms taken with the held H, the factor at hand, for the
 //! step's own). What changes between H and H_held is only the W_k (the speed, input
 //! and slack terms are constant), so r costs a few hundred products and one triangular
-//! solve, against a factorization per step.
+//! solve, against a factorization per step; ‖d‖²_H is taken from the same terms.
 //!
 //! The SQP's fixed point does not depend on the curvature model: at a point where the
 //! step is zero the true gradient and constraints satisfy the KKT conditions, whatever
-//! positive definite H was used, and the line search on the exact merit accepts only
-//! descent. What the held curvature can cost is speed of convergence, which the bound
+//! positive definite H was used, and the line search on the exact merit accepts no
+//! ascent (a converged sample's last step, below `sqp_tolerance`, is taken without it). What the held curvature can cost is speed of convergence, which the bound
 //! keeps to that of an inexact Newton method with forcing term η.
 
 use super::linearize::coeff;
@@ -42,40 +42,42 @@ impl Mpc {
         let nu = NUM_JOINTS * self.config.horizon;
         let mut d = [0.0; QP_VARIABLES];
         d[..nu].copy_from_slice(&self.qp_step[..nu]);
-        let (r, size) = self.curvature_change(&d);
+        let dtheta = self.angle_changes(&d);
+        let r = self.curvature_change(&dtheta);
         let Some(error) = self.solver.inverse_hessian_norm_off_active(&r) else {
             return false;
         };
+        let size = self.held_norm_squared(&dtheta, &d);
         error <= self.config.held_hessian_tolerance * crate::math::sqrt(size.max(0.0))
     }
 
-    /// (H − H_held)·d for input changes `d` (the first 6N entries read; the slacks'
-    /// entries of the result are zero): Σ_{k>j} c(k−j) (W_k − W_k,held) δθ_k for node j's
-    /// inputs, with δθ_k = Σ_{j<k} c(k−j) d_j the angle change at node k; and ‖d‖²_H of the
-    /// held H by its terms, Σ_k δθ_kᵀ W_k,held δθ_k + w_v Σ_k ‖Ts Σ_{j<k} d_j‖² + w_u ‖d‖²,
-    /// which is dᵀH_held d without the dense product.
-    fn curvature_change(&self, d: &[f64; QP_VARIABLES]) -> ([f64; QP_VARIABLES], f64) {
+    /// The angle changes δθ_k = Σ_{j<k} c(k−j) d_j at nodes k = 1..=N (index k − 1) for
+    /// input changes `d` (rad/s²; the first 6N entries read).
+    fn angle_changes(&self, d: &[f64; QP_VARIABLES]) -> [Joints; MAX_HORIZON] {
         let n = self.config.horizon;
         let ts = self.config.ts;
-        let mut change = [Joints::zeros(); MAX_HORIZON];
-        let mut size = 0.0;
-        let mut speed = Joints::zeros();
+        let mut dtheta = [Joints::zeros(); MAX_HORIZON];
         for k in 1..=n {
-            let mut dtheta = Joints::zeros();
             for j in 0..k {
                 let c = coeff(ts, k - j);
                 for i in 0..NUM_JOINTS {
-                    dtheta[i] += c * d[j * NUM_JOINTS + i];
+                    dtheta[k - 1][i] += c * d[j * NUM_JOINTS + i];
                 }
             }
-            for i in 0..NUM_JOINTS {
-                speed[i] += ts * d[(k - 1) * NUM_JOINTS + i];
-            }
-            let held = &self.held_w[k - 1];
-            size += dtheta.dot(&(held * dtheta)) + self.config.weight_speed * speed.norm_squared();
-            change[k - 1] = (self.nodes[k - 1].w - held) * dtheta;
         }
-        size += self.config.weight_accel * d[..NUM_JOINTS * n].iter().map(|v| v * v).sum::<f64>();
+        dtheta
+    }
+
+    /// (H − H_held)·d for the input changes whose angle changes are `dtheta` (the slacks'
+    /// entries of the result are zero): Σ_{k>j} c(k−j) (W_k − W_k,held) δθ_k for node j's
+    /// inputs.
+    fn curvature_change(&self, dtheta: &[Joints; MAX_HORIZON]) -> [f64; QP_VARIABLES] {
+        let n = self.config.horizon;
+        let ts = self.config.ts;
+        let mut change = [Joints::zeros(); MAX_HORIZON];
+        for k in 1..=n {
+            change[k - 1] = (self.nodes[k - 1].w - self.held_w[k - 1]) * dtheta[k - 1];
+        }
         let mut r = [0.0; QP_VARIABLES];
         for j in 0..n {
             for k in j + 1..=n {
@@ -85,7 +87,26 @@ impl Mpc {
                 }
             }
         }
-        (r, size)
+        r
+    }
+
+    /// dᵀH_held d for input changes `d` (the first 6N entries read) with angle changes
+    /// `dtheta`, by the Hessian's terms rather than a dense product:
+    /// Σ_k δθ_kᵀ W_k,held δθ_k + w_v Σ_k ‖Ts Σ_{j<k} d_j‖² + w_u ‖d‖².
+    fn held_norm_squared(&self, dtheta: &[Joints; MAX_HORIZON], d: &[f64; QP_VARIABLES]) -> f64 {
+        let n = self.config.horizon;
+        let ts = self.config.ts;
+        let mut size = 0.0;
+        let mut speed = Joints::zeros();
+        for k in 1..=n {
+            for i in 0..NUM_JOINTS {
+                speed[i] += ts * d[(k - 1) * NUM_JOINTS + i];
+            }
+            let held = &self.held_w[k - 1];
+            size += dtheta[k - 1].dot(&(held * dtheta[k - 1]))
+                + self.config.weight_speed * speed.norm_squared();
+        }
+        size + self.config.weight_accel * d[..NUM_JOINTS * n].iter().map(|v| v * v).sum::<f64>()
     }
 }
 
@@ -98,10 +119,15 @@ mod tests {
     use crate::types::Vec3;
 
     /// The structured (H − H_held)·d equals the product with the two Hessians as written
-    /// into the QP, at two plans far apart.
+    /// into the QP, at two plans far apart, and the structured ‖d‖²_H the held one's dense
+    /// dᵀH_held d (speed and input weights unequal, so that neither term stands in for the
+    /// other).
     #[test]
     fn the_curvature_change_is_the_change_of_the_written_hessian() {
-        let mut mpc = Mpc::new(MpcConfig::paper()).unwrap();
+        let mut config = MpcConfig::paper();
+        config.weight_speed = 3e-2;
+        config.weight_accel = 7e-3;
+        let mut mpc = Mpc::new(config).unwrap();
         let state = RobotState {
             theta: Joints::new(0.3, -1.1, 1.4, -1.9, -1.5, 0.2),
             theta_dot: Joints::new(0.2, -0.1, 0.3, 0.1, -0.2, 0.05),
@@ -126,14 +152,23 @@ mod tests {
                 0.0
             }
         });
-        let (r, size) = mpc.curvature_change(&d);
-        // ‖d‖²_H of the held H by its terms is the dense product's.
-        let dense_size: f64 = (0..nu)
-            .map(|a| d[a] * (0..nu).map(|b| held[a][b] * d[b]).sum::<f64>())
-            .sum();
+        let dtheta = mpc.angle_changes(&d);
+        let r = mpc.curvature_change(&dtheta);
+        let size = mpc.held_norm_squared(&dtheta, &d);
+        let quadratic = |h: &[[f64; QP_VARIABLES]; QP_VARIABLES]| -> f64 {
+            (0..nu)
+                .map(|a| d[a] * (0..nu).map(|b| h[a][b] * d[b]).sum::<f64>())
+                .sum()
+        };
+        let (with_held, with_now) = (quadratic(&held), quadratic(now));
         assert!(
-            libm::fabs(size - dense_size) <= 1e-12 * dense_size,
-            "{size} vs {dense_size}"
+            libm::fabs(size - with_held) <= 1e-12 * with_held,
+            "{size} vs {with_held}"
+        );
+        // The current blocks would give another size: the held ones are the ones read.
+        assert!(
+            libm::fabs(size - with_now) > 1e-6 * with_held,
+            "{size} vs {with_now}"
         );
         let mut largest = 0.0f64;
         for a in 0..nu {

@@ -55,22 +55,25 @@ impl Mpc {
         }
     }
 
+    /// The largest input change of the QP's whole step (rad/s²).
+    pub(super) fn largest_input_step(&self) -> f64 {
+        self.qp_step[..NUM_JOINTS * self.config.horizon]
+            .iter()
+            .fold(0.0f64, |m, v| m.max(libm::fabs(*v)))
+    }
+
     /// Moves the plan by `alpha` times the QP's step and the slacks likewise towards the
-    /// QP's; returns the largest input change of the full step (rad/s²).
-    pub(super) fn apply_step(&mut self, alpha: f64) -> f64 {
+    /// QP's.
+    pub(super) fn apply_step(&mut self, alpha: f64) {
         let n = self.config.horizon;
         let mut moved = [Joints::zeros(); MAX_HORIZON];
         self.trial_plan(alpha, &mut moved);
         self.plan[..n].copy_from_slice(&moved[..n]);
         let x = &self.qp_step;
-        let largest = x[..NUM_JOINTS * n]
-            .iter()
-            .fold(0.0f64, |m, v| m.max(libm::fabs(*v)));
         let slack0 = NUM_JOINTS * n;
         for s in 0..SLACKS_PER_NODE * n {
             let target = x[slack0 + s].max(0.0);
             self.slacks[s] += alpha * (target - self.slacks[s]);
         }
-        largest
     }
 }

@@ -39,13 +39,14 @@
 //! that factorization, and the part of the QP's factorization that belongs to the bounds and
 //! the joint rows (whose normals never change), as long as each step so computed stays
 //! within `held_hessian_tolerance` of the step the current Hessian would give
-//! (`held_hessian`). A step is taken whole when it lowers the exact-penalty merit of the nonlinear
-//! problem ([`merit`]), else halved until it does (at most `max_step_halvings` times): full
-//! Gauss–Newton steps can otherwise cycle between two plans when the reference pulls the arm
-//! hard against a curved constraint. The loop exits early when the QP's step is below
-//! `sqp_tolerance` (that last step taken whole, unchecked), or when the sample's QP work budget is spent ([`MpcConfig::qp_budget`]:
-//! it bounds the worst-case time of a sample). No inverse kinematics anywhere: the optimizer
-//! works on joint angles.
+//! (`held_hessian`). A step is taken whole when it does not raise the exact-penalty merit of
+//! the nonlinear problem ([`merit`]), else halved until it does (at most
+//! `max_step_halvings` times): full Gauss–Newton steps can otherwise cycle between two
+//! plans when the reference pulls the arm hard against a curved constraint. The loop exits
+//! early when the QP's step is below `sqp_tolerance` (that last step taken whole, without
+//! the line search), or when the sample's QP work budget is spent
+//! ([`MpcConfig::qp_budget`]: it bounds the worst-case time of a sample). No inverse
+//! kinematics anywhere: the optimizer works on joint angles.
 //!
 //! **Code.** This file holds the controller and its SQP loop. One job per module beside it:
 //! `config` the problem's numbers; `warm_start` the shift of plan and working set;
@@ -226,7 +227,8 @@ pub struct StepReport {
     pub max_slack: f64,
     /// Largest planned-acceleration change the last QP proposed (rad/s²).
     pub last_step: f64,
-    /// Fraction of the last QP's step the line search took (1 = the full step).
+    /// Fraction of the last QP's step the line search took (1 = the full step; 1 also for
+    /// a converged sample's last step, taken without the line search).
     pub step_fraction: f64,
 }
 
@@ -533,15 +535,13 @@ impl Mpc {
                     break;
                 }
             }
-            let whole = self.qp_step[..NUM_JOINTS * n]
-                .iter()
-                .fold(0.0f64, |m, v| m.max(libm::fabs(*v)));
+            let step = self.largest_input_step();
             let alpha = if report.status == MpcStatus::SqpIterationLimit
-                && whole < self.config.sqp_tolerance
+                && step < self.config.sqp_tolerance
             {
                 // The step that ends a converged sample moves no input by as much as the
-                // tolerance: it is taken whole without the merit's check, which nothing
-                // after it would read (the next sample linearizes afresh).
+                // tolerance: it is taken whole, without the line search, which could only
+                // shorten it by less than that (the sample ends with it).
                 self.kinematics_valid = false;
                 1.0
             } else {
@@ -549,7 +549,7 @@ impl Mpc {
                 current_merit = trial_merit;
                 alpha
             };
-            let step = self.apply_step(alpha);
+            self.apply_step(alpha);
             first_moved = alpha
                 * self.qp_step[..NUM_JOINTS]
                     .iter()

@@ -17,10 +17,12 @@
 //! The SQP's fixed point does not depend on the curvature model: at a point where the
 //! step is zero the true gradient and constraints satisfy the KKT conditions, whatever
 //! positive definite H was used, and the line search on the exact merit accepts no
-//! ascent (a converged sample's last step, below `sqp_tolerance`, is taken without it). What the held curvature can cost is speed of convergence, which the bound
-//! keeps to that of an inexact Newton method with forcing term η.
+//! ascent (a converged sample's last step, below `sqp_tolerance`, is taken without it).
+//! What the held curvature can cost is speed of convergence, which the bound keeps to that
+//! of an inexact Newton method with forcing term η.
 
 use super::linearize::coeff;
+use super::node_rows::node_changes;
 use super::{Mpc, MAX_HORIZON, NUM_JOINTS, QP_VARIABLES};
 use crate::types::Joints;
 
@@ -39,33 +41,19 @@ impl Mpc {
     /// r measured in the metric of H⁻¹ off the span of the final working set's normals
     /// (see the module documentation).
     pub(super) fn step_certified(&mut self) -> bool {
-        let nu = NUM_JOINTS * self.config.horizon;
+        let n = self.config.horizon;
+        let nu = NUM_JOINTS * n;
         let mut d = [0.0; QP_VARIABLES];
         d[..nu].copy_from_slice(&self.qp_step[..nu]);
-        let dtheta = self.angle_changes(&d);
+        let mut dtheta = [Joints::zeros(); MAX_HORIZON];
+        let mut dspeed = [Joints::zeros(); MAX_HORIZON];
+        node_changes(&d, self.config.ts, &mut dtheta[..n], &mut dspeed[..n]);
         let r = self.curvature_change(&dtheta);
         let Some(error) = self.solver.inverse_hessian_norm_off_active(&r) else {
             return false;
         };
-        let size = self.held_norm_squared(&dtheta, &d);
+        let size = self.held_norm_squared(&dtheta, &dspeed, &d);
         error <= self.config.held_hessian_tolerance * crate::math::sqrt(size.max(0.0))
-    }
-
-    /// The angle changes δθ_k = Σ_{j<k} c(k−j) d_j at nodes k = 1..=N (index k − 1) for
-    /// input changes `d` (rad/s²; the first 6N entries read).
-    fn angle_changes(&self, d: &[f64; QP_VARIABLES]) -> [Joints; MAX_HORIZON] {
-        let n = self.config.horizon;
-        let ts = self.config.ts;
-        let mut dtheta = [Joints::zeros(); MAX_HORIZON];
-        for k in 1..=n {
-            for j in 0..k {
-                let c = coeff(ts, k - j);
-                for i in 0..NUM_JOINTS {
-                    dtheta[k - 1][i] += c * d[j * NUM_JOINTS + i];
-                }
-            }
-        }
-        dtheta
     }
 
     /// (H − H_held)·d for the input changes whose angle changes are `dtheta` (the slacks'
@@ -90,21 +78,20 @@ impl Mpc {
         r
     }
 
-    /// dᵀH_held d for input changes `d` (the first 6N entries read) with angle changes
-    /// `dtheta`, by the Hessian's terms rather than a dense product:
-    /// Σ_k δθ_kᵀ W_k,held δθ_k + w_v Σ_k ‖Ts Σ_{j<k} d_j‖² + w_u ‖d‖².
-    fn held_norm_squared(&self, dtheta: &[Joints; MAX_HORIZON], d: &[f64; QP_VARIABLES]) -> f64 {
+    /// dᵀH_held d for input changes `d` (the first 6N entries read) with angle and speed
+    /// changes `dtheta` and `dspeed`, by the Hessian's terms rather than a dense product:
+    /// Σ_k δθ_kᵀ W_k,held δθ_k + w_v Σ_k ‖δθ̇_k‖² + w_u ‖d‖².
+    fn held_norm_squared(
+        &self,
+        dtheta: &[Joints; MAX_HORIZON],
+        dspeed: &[Joints; MAX_HORIZON],
+        d: &[f64; QP_VARIABLES],
+    ) -> f64 {
         let n = self.config.horizon;
-        let ts = self.config.ts;
         let mut size = 0.0;
-        let mut speed = Joints::zeros();
-        for k in 1..=n {
-            for i in 0..NUM_JOINTS {
-                speed[i] += ts * d[(k - 1) * NUM_JOINTS + i];
-            }
-            let held = &self.held_w[k - 1];
-            size += dtheta[k - 1].dot(&(held * dtheta[k - 1]))
-                + self.config.weight_speed * speed.norm_squared();
+        for k in 0..n {
+            size += dtheta[k].dot(&(self.held_w[k] * dtheta[k]))
+                + self.config.weight_speed * dspeed[k].norm_squared();
         }
         size + self.config.weight_accel * d[..NUM_JOINTS * n].iter().map(|v| v * v).sum::<f64>()
     }
@@ -152,9 +139,11 @@ mod tests {
                 0.0
             }
         });
-        let dtheta = mpc.angle_changes(&d);
+        let mut dtheta = [Joints::zeros(); MAX_HORIZON];
+        let mut dspeed = [Joints::zeros(); MAX_HORIZON];
+        node_changes(&d, mpc.config.ts, &mut dtheta[..10], &mut dspeed[..10]);
         let r = mpc.curvature_change(&dtheta);
-        let size = mpc.held_norm_squared(&dtheta, &d);
+        let size = mpc.held_norm_squared(&dtheta, &dspeed, &d);
         let quadratic = |h: &[[f64; QP_VARIABLES]; QP_VARIABLES]| -> f64 {
             (0..nu)
                 .map(|a| d[a] * (0..nu).map(|b| h[a][b] * d[b]).sum::<f64>())

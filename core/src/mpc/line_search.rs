@@ -55,9 +55,10 @@ impl Mpc {
         }
     }
 
-    /// The largest input change of the QP's whole step (rad/s²).
-    pub(super) fn largest_input_step(&self) -> f64 {
-        self.qp_step[..NUM_JOINTS * self.config.horizon]
+    /// The largest change the QP's whole step makes to an input of the first `nodes`
+    /// nodes (rad/s²).
+    pub(super) fn largest_input_step(&self, nodes: usize) -> f64 {
+        self.qp_step[..NUM_JOINTS * nodes]
             .iter()
             .fold(0.0f64, |m, v| m.max(libm::fabs(*v)))
     }

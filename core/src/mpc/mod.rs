@@ -535,7 +535,7 @@ impl Mpc {
                     break;
                 }
             }
-            let step = self.largest_input_step();
+            let step = self.largest_input_step(n);
             let alpha = if report.status == MpcStatus::SqpIterationLimit
                 && step < self.config.sqp_tolerance
             {
@@ -550,10 +550,7 @@ impl Mpc {
                 alpha
             };
             self.apply_step(alpha);
-            first_moved = alpha
-                * self.qp_step[..NUM_JOINTS]
-                    .iter()
-                    .fold(0.0f64, |m, v| m.max(libm::fabs(*v)));
+            first_moved = alpha * self.largest_input_step(1);
             report.step_fraction = alpha;
             report.last_step = step;
             match report.status {

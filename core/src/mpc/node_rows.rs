@@ -127,22 +127,30 @@ impl NodeStateRows {
     }
 }
 
+/// The angle changes (rad) and speed changes (rad/s) at nodes 1, 2, … (index k − 1, as many
+/// as `angle` and `speed` hold) that input changes `x` (rad/s², six per node from node 0)
+/// cause through the double integrator: δθ̇_k = Ts Σ_{j<k} x_j and
+/// δθ_k = Σ_{j<k} c(k−j) x_j, in one pass over the nodes.
+pub(super) fn node_changes(x: &[f64], ts: f64, angle: &mut [Joints], speed: &mut [Joints]) {
+    let mut s = Joints::zeros();
+    let mut a = Joints::zeros();
+    for (k, (angle, speed)) in angle.iter_mut().zip(speed.iter_mut()).enumerate() {
+        let u = Joints::from_column_slice(&x[k * NUM_JOINTS..(k + 1) * NUM_JOINTS]);
+        a += s * ts + u * (0.5 * ts * ts);
+        s += u * ts;
+        *angle = a;
+        *speed = s;
+    }
+}
+
 impl RowValues for NodeStateRows {
     fn variables(&self) -> usize {
         self.variables
     }
 
     fn prepare(&mut self, x: &[f64]) {
-        let ts = self.ts;
-        let mut speed = Joints::zeros();
-        let mut angle = Joints::zeros();
-        for k in 0..self.horizon {
-            let u = Joints::from_column_slice(&x[k * NUM_JOINTS..(k + 1) * NUM_JOINTS]);
-            angle += speed * ts + u * (0.5 * ts * ts);
-            speed += u * ts;
-            self.angle[k] = angle;
-            self.speed[k] = speed;
-        }
+        let h = self.horizon;
+        node_changes(x, self.ts, &mut self.angle[..h], &mut self.speed[..h]);
         for (value, &column) in self.slack_value.iter_mut().zip(&self.slack_column) {
             *value = if column == ABSENT {
                 0.0

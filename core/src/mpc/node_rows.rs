@@ -42,6 +42,8 @@ pub(super) struct NodeStateRows {
     slack_column: [u16; SLACKS_PER_NODE * MAX_HORIZON],
     /// The QP's variables: the inputs and the slacks of the layout.
     variables: usize,
+    /// The layout carries at least one slack (without, the scan skips the slack terms).
+    any_slack: bool,
     /// Each slack's value at the prepared iterate (0 when absent).
     slack_value: [f64; SLACKS_PER_NODE * MAX_HORIZON],
     /// Nodes of the QPs (N) and their sample time Ts (s).
@@ -64,6 +66,7 @@ impl NodeStateRows {
             slacks: [RowSlack::NONE; QP_ROWS],
             slack_column: [ABSENT; SLACKS_PER_NODE * MAX_HORIZON],
             variables: 0,
+            any_slack: false,
             slack_value: [0.0; SLACKS_PER_NODE * MAX_HORIZON],
             horizon: 0,
             ts: 0.0,
@@ -95,6 +98,7 @@ impl NodeStateRows {
             *column = slacks.column(s).map_or(ABSENT, |c| (inputs + c) as u16);
         }
         self.variables = inputs + slacks.len();
+        self.any_slack = !slacks.is_empty();
     }
 
     /// The slack term of `row` at the prepared iterate, and its coefficient squared (both
@@ -151,6 +155,9 @@ impl RowValues for NodeStateRows {
     fn prepare(&mut self, x: &[f64]) {
         let h = self.horizon;
         node_changes(x, self.ts, &mut self.angle[..h], &mut self.speed[..h]);
+        if !self.any_slack {
+            return;
+        }
         for (value, &column) in self.slack_value.iter_mut().zip(&self.slack_column) {
             *value = if column == ABSENT {
                 0.0
@@ -168,6 +175,9 @@ impl RowValues for NodeStateRows {
             RowKind::Angle { node, joint } => self.angle[node as usize][joint as usize],
             RowKind::Cartesian { node } => self.gradients[row].dot(&self.angle[node as usize]),
         };
+        if !self.any_slack {
+            return Some(inputs);
+        }
         Some(inputs + self.slack_term(row).0)
     }
 
@@ -181,6 +191,9 @@ impl RowValues for NodeStateRows {
                 self.gradients[row].norm_squared() * self.angle_norm_sq[node as usize]
             }
         };
+        if !self.any_slack {
+            return Some(inputs);
+        }
         Some(inputs + self.slack_term(row).1)
     }
 }

@@ -29,12 +29,53 @@ pub(super) enum RowKind {
 /// Column of a slack the QP does not carry.
 const ABSENT: u16 = u16::MAX;
 
+/// Where the scan finds a row's input part: component `joint` of node state vector
+/// `vector` (speeds of nodes 1…N first, then angles from [`MAX_HORIZON`] on), or, with
+/// `joint` at [`CARTESIAN`], the row's gradient times angle vector `vector`; `vector` at
+/// [`DENSE`] for a row the solver multiplies out. The row's kind in the two indices the
+/// scan reads, so that its value is one load or one dot product without a dispatch.
+#[derive(Clone, Copy, Debug, PartialEq)]
+struct StateRef {
+    vector: u8,
+    joint: u8,
+}
+
+/// [`StateRef::joint`] of a Cartesian row.
+const CARTESIAN: u8 = NUM_JOINTS as u8;
+/// [`StateRef::vector`] of a dense row.
+const DENSE: u8 = u8::MAX;
+
+impl StateRef {
+    fn of(kind: RowKind) -> StateRef {
+        match kind {
+            RowKind::Dense => StateRef {
+                vector: DENSE,
+                joint: CARTESIAN,
+            },
+            RowKind::Speed { node, joint } => StateRef {
+                vector: node,
+                joint,
+            },
+            RowKind::Angle { node, joint } => StateRef {
+                vector: MAX_HORIZON as u8 + node,
+                joint,
+            },
+            RowKind::Cartesian { node } => StateRef {
+                vector: MAX_HORIZON as u8 + node,
+                joint: CARTESIAN,
+            },
+        }
+    }
+}
+
 /// The row kinds of a QP built by the MPC, the Cartesian rows' gradients, the rows'
 /// slacks and where the QP carries them, and the node states of the iterate the solver
 /// asks about.
 #[derive(Clone)]
 pub(super) struct NodeStateRows {
     kinds: [RowKind; QP_ROWS],
+    /// Each row's kind as the scan reads it.
+    refs: [StateRef; QP_ROWS],
     gradients: [Joints; QP_ROWS],
     /// Each row's slack and its coefficient (set by the structural pass of `fill_qp`).
     pub slacks: [RowSlack; QP_ROWS],
@@ -49,9 +90,9 @@ pub(super) struct NodeStateRows {
     /// Nodes of the QPs (N) and their sample time Ts (s).
     horizon: usize,
     ts: f64,
-    /// Node k + 1's speed change (rad/s) and angle change (rad) at the prepared iterate.
-    speed: [Joints; MAX_HORIZON],
-    angle: [Joints; MAX_HORIZON],
+    /// Node k + 1's speed change (rad/s) at index k and its angle change (rad) at
+    /// [`MAX_HORIZON`] + k, at the prepared iterate.
+    states: [Joints; 2 * MAX_HORIZON],
     /// Σ over the inputs of node k's speed coefficients squared (Ts² per input node).
     speed_norm_sq: [f64; MAX_HORIZON],
     /// The same for the angle coefficients c(s)².
@@ -62,6 +103,10 @@ impl NodeStateRows {
     pub const fn new() -> Self {
         NodeStateRows {
             kinds: [RowKind::Dense; QP_ROWS],
+            refs: [StateRef {
+                vector: DENSE,
+                joint: CARTESIAN,
+            }; QP_ROWS],
             gradients: [Joints::new(0.0, 0.0, 0.0, 0.0, 0.0, 0.0); QP_ROWS],
             slacks: [RowSlack::NONE; QP_ROWS],
             slack_column: [ABSENT; SLACKS_PER_NODE * MAX_HORIZON],
@@ -70,8 +115,7 @@ impl NodeStateRows {
             slack_value: [0.0; SLACKS_PER_NODE * MAX_HORIZON],
             horizon: 0,
             ts: 0.0,
-            speed: [Joints::new(0.0, 0.0, 0.0, 0.0, 0.0, 0.0); MAX_HORIZON],
-            angle: [Joints::new(0.0, 0.0, 0.0, 0.0, 0.0, 0.0); MAX_HORIZON],
+            states: [Joints::new(0.0, 0.0, 0.0, 0.0, 0.0, 0.0); 2 * MAX_HORIZON],
             speed_norm_sq: [0.0; MAX_HORIZON],
             angle_norm_sq: [0.0; MAX_HORIZON],
         }
@@ -118,6 +162,7 @@ impl NodeStateRows {
     /// Row `row` is of kind `kind`.
     pub fn set_kind(&mut self, row: usize, kind: RowKind) {
         self.kinds[row] = kind;
+        self.refs[row] = StateRef::of(kind);
     }
 
     /// What row `row` is.
@@ -154,7 +199,8 @@ impl RowValues for NodeStateRows {
 
     fn prepare(&mut self, x: &[f64]) {
         let h = self.horizon;
-        node_changes(x, self.ts, &mut self.angle[..h], &mut self.speed[..h]);
+        let (speed, angle) = self.states.split_at_mut(MAX_HORIZON);
+        node_changes(x, self.ts, &mut angle[..h], &mut speed[..h]);
         if !self.any_slack {
             return;
         }
@@ -169,11 +215,13 @@ impl RowValues for NodeStateRows {
 
     #[inline]
     fn value(&self, row: usize) -> Option<f64> {
-        let inputs = match self.kinds[row] {
-            RowKind::Dense => return None,
-            RowKind::Speed { node, joint } => self.speed[node as usize][joint as usize],
-            RowKind::Angle { node, joint } => self.angle[node as usize][joint as usize],
-            RowKind::Cartesian { node } => self.gradients[row].dot(&self.angle[node as usize]),
+        let r = self.refs[row];
+        let inputs = if r.joint < CARTESIAN {
+            self.states[r.vector as usize][r.joint as usize]
+        } else if r.vector != DENSE {
+            self.gradients[row].dot(&self.states[r.vector as usize])
+        } else {
+            return None;
         };
         if !self.any_slack {
             return Some(inputs);

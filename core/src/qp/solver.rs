@@ -831,7 +831,6 @@ impl<const N: usize, const M: usize> QpSolver<N, M> {
     ) -> Option<(ActiveConstraint, f64)> {
         let n = self.problem.n();
         let structured = rows.variables() == n;
-        let mut prepared = false;
         let p = &self.problem;
         let tol = settings.primal_tolerance;
         let mut best: Option<(ActiveConstraint, f64)> = None;
@@ -867,50 +866,74 @@ impl<const N: usize, const M: usize> QpSolver<N, M> {
                 return best;
             }
         }
-        for &i in &self.scan_rows[..self.scan_len] {
-            let i = i as usize;
-            if self.row_state[i] != INACTIVE || self.row_clear_until[i] > self.travelled {
+        if structured {
+            rows.prepare(&self.x[..n]);
+            self.scan_rows_for::<true, R>(settings, any, best, rows)
+        } else {
+            self.scan_rows_for::<false, R>(settings, any, best, rows)
+        }
+    }
+
+    /// The row part of [`QpSolver::most_violated`], each row's value `A·x` from `rows`
+    /// (prepared at x) when `STRUCTURED`, else multiplied out: returns `best` or the most
+    /// violated row beyond the tolerance that beats it, and notes each evaluated row's
+    /// clearance; with `any`, stops at the first violated one.
+    #[inline(always)]
+    fn scan_rows_for<const STRUCTURED: bool, R: RowValues>(
+        &mut self,
+        settings: &Settings,
+        any: bool,
+        mut best: Option<(ActiveConstraint, f64)>,
+        rows: &R,
+    ) -> Option<(ActiveConstraint, f64)> {
+        let n = self.problem.n();
+        let tol = settings.primal_tolerance;
+        let travelled = self.travelled;
+        let mut best_v = best.map_or(f64::NEG_INFINITY, |(_, v)| v);
+        for k in 0..self.scan_len {
+            let i = self.scan_rows[k] as usize;
+            if self.row_state[i] != INACTIVE || self.row_clear_until[i] > travelled {
                 continue;
             }
+            let p = &self.problem;
+            let dense = || self.row_support[i].dot(&p.a[i], &self.x[..n]);
+            let v = if STRUCTURED {
+                let v = rows.value(i);
+                debug_assert!(
+                    v.is_none_or(|v| {
+                        let x = &self.x[..n];
+                        let size = self.row_norm[i] * crate::math::sqrt(dot(x, x));
+                        libm::fabs(v - dense()) <= 1e-9 * (1.0 + size)
+                    }),
+                    "row {i}: its value through `RowValues` differs from the dense row's"
+                );
+                v.unwrap_or_else(dense)
+            } else {
+                dense()
+            };
             let (lo, hi) = (p.lb_a[i], p.ub_a[i]);
             let norm = self.row_norm[i];
-            let support = &self.row_support[i];
-            let v = if structured {
-                if !prepared {
-                    rows.prepare(&self.x[..n]);
-                    prepared = true;
-                }
-                rows.value(i)
-                    .unwrap_or_else(|| support.dot(&p.a[i], &self.x[..n]))
-            } else {
-                support.dot(&p.a[i], &self.x[..n])
-            };
-            debug_assert!(
-                !structured || {
-                    let x = &self.x[..n];
-                    let dense = support.dot(&p.a[i], x);
-                    let size = self.row_norm[i] * crate::math::sqrt(dot(x, x));
-                    libm::fabs(v - dense) <= 1e-9 * (1.0 + size)
-                },
-                "row {i}: its value through `RowValues` differs from the dense row's"
-            );
-            self.row_clear_until[i] = self.travelled + (v - lo).min(hi - v) / norm;
-            let found = if v < lo {
-                consider(
+            self.row_clear_until[i] = travelled + (v - lo).min(hi - v) / norm;
+            let (c, violation, b) = if v < lo {
+                (
                     ActiveConstraint::LowerRow(i as u16),
                     (lo - v) / norm,
                     lo / norm,
                 )
             } else if v > hi {
-                consider(
+                (
                     ActiveConstraint::UpperRow(i as u16),
                     (v - hi) / norm,
                     hi / norm,
                 )
             } else {
-                false
+                continue;
             };
-            if any && found {
+            if violation > tol * (1.0 + libm::fabs(b)) && (best.is_none() || violation > best_v) {
+                best = Some((c, violation));
+                best_v = violation;
+            }
+            if any && best.is_some() {
                 return best;
             }
         }

@@ -76,6 +76,8 @@ pub(super) struct NodeStateRows {
     kinds: [RowKind; QP_ROWS],
     /// Each row's kind as the scan reads it.
     refs: [StateRef; QP_ROWS],
+    /// Each row's Σ a_ij² over its inputs (kept as kinds, gradients and the model change).
+    input_norm_sq: [f64; QP_ROWS],
     gradients: [Joints; QP_ROWS],
     /// Each row's slack and its coefficient (set by the structural pass of `fill_qp`).
     pub slacks: [RowSlack; QP_ROWS],
@@ -107,6 +109,7 @@ impl NodeStateRows {
                 vector: DENSE,
                 joint: CARTESIAN,
             }; QP_ROWS],
+            input_norm_sq: [0.0; QP_ROWS],
             gradients: [Joints::new(0.0, 0.0, 0.0, 0.0, 0.0, 0.0); QP_ROWS],
             slacks: [RowSlack::NONE; QP_ROWS],
             slack_column: [ABSENT; SLACKS_PER_NODE * MAX_HORIZON],
@@ -132,6 +135,22 @@ impl NodeStateRows {
             angle += c * c;
             self.speed_norm_sq[k] = speed;
             self.angle_norm_sq[k] = angle;
+        }
+        for row in 0..QP_ROWS {
+            self.input_norm_sq[row] = self.input_norm_squared_of(row);
+        }
+    }
+
+    /// Σ a_ij² over row `row`'s inputs, from its kind (0 for a dense row, which the
+    /// solver sums itself).
+    fn input_norm_squared_of(&self, row: usize) -> f64 {
+        match self.kinds[row] {
+            RowKind::Dense => 0.0,
+            RowKind::Speed { node, .. } => self.speed_norm_sq[node as usize],
+            RowKind::Angle { node, .. } => self.angle_norm_sq[node as usize],
+            RowKind::Cartesian { node } => {
+                self.gradients[row].norm_squared() * self.angle_norm_sq[node as usize]
+            }
         }
     }
 
@@ -163,6 +182,7 @@ impl NodeStateRows {
     pub fn set_kind(&mut self, row: usize, kind: RowKind) {
         self.kinds[row] = kind;
         self.refs[row] = StateRef::of(kind);
+        self.input_norm_sq[row] = self.input_norm_squared_of(row);
     }
 
     /// What row `row` is.
@@ -173,6 +193,9 @@ impl NodeStateRows {
     /// The gradient of Cartesian row `row`.
     pub fn set_gradient(&mut self, row: usize, gradient: &Joints) {
         self.gradients[row] = *gradient;
+        if let RowKind::Cartesian { node } = self.kinds[row] {
+            self.input_norm_sq[row] = gradient.norm_squared() * self.angle_norm_sq[node as usize];
+        }
     }
 }
 
@@ -231,14 +254,10 @@ impl RowValues for NodeStateRows {
 
     #[inline]
     fn norm_squared(&self, row: usize) -> Option<f64> {
-        let inputs = match self.kinds[row] {
-            RowKind::Dense => return None,
-            RowKind::Speed { node, .. } => self.speed_norm_sq[node as usize],
-            RowKind::Angle { node, .. } => self.angle_norm_sq[node as usize],
-            RowKind::Cartesian { node } => {
-                self.gradients[row].norm_squared() * self.angle_norm_sq[node as usize]
-            }
-        };
+        if self.refs[row].vector == DENSE {
+            return None;
+        }
+        let inputs = self.input_norm_sq[row];
         if !self.any_slack {
             return Some(inputs);
         }

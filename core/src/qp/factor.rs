@@ -363,7 +363,10 @@ impl<const N: usize> Factor<N> {
                 cols[t][..first].fill(0.0);
             }
             for r in 0..first {
-                let coeffs = cols.each_ref().map(|c| c[r]);
+                let mut coeffs = [0.0; BLOCK];
+                for (c, col) in coeffs.iter_mut().zip(cols.iter()) {
+                    *c = col[r];
+                }
                 if from_h {
                     sub_eight_scaled_from(&h[r][..=r], &mut self.u[r][..=r], coeffs, cols);
                 } else {

@@ -193,10 +193,27 @@ pub(crate) fn dot(a: &[f64], b: &[f64]) -> f64 {
 #[inline]
 pub(crate) fn sub_eight_scaled<const N: usize>(y: &mut [f64], a: [f64; 8], x: &[[f64; N]; 8]) {
     let len = y.len();
-    let x = x.each_ref().map(|r| &r[..len]);
+    let x = eight_cut(x, len);
     for k in 0..len {
         y[k] -= eight_scaled(&a, &x, k);
     }
+}
+
+/// The eight rows cut to their first `len` entries. Written out rather than through
+/// `array::map`, which the compiler does not always inline into the Cholesky's inner loop
+/// (a quarter more instructions in it when it does not).
+#[inline(always)]
+fn eight_cut<const N: usize>(x: &[[f64; N]; 8], len: usize) -> [&[f64]; 8] {
+    [
+        &x[0][..len],
+        &x[1][..len],
+        &x[2][..len],
+        &x[3][..len],
+        &x[4][..len],
+        &x[5][..len],
+        &x[6][..len],
+        &x[7][..len],
+    ]
 }
 
 /// `Σ_t a[t]·x[t][k]`, summed pairwise: the term of the eight-row kernels.
@@ -218,7 +235,7 @@ pub(crate) fn sub_eight_scaled_from<const N: usize>(
 ) {
     let len = y.len();
     let src = &src[..len];
-    let x = x.each_ref().map(|r| &r[..len]);
+    let x = eight_cut(x, len);
     for k in 0..len {
         y[k] = src[k] - eight_scaled(&a, &x, k);
     }
@@ -229,7 +246,8 @@ pub(crate) fn sub_eight_scaled_from<const N: usize>(
 #[inline]
 pub(crate) fn sub_four_scaled(y: &mut [f64], a: [f64; 4], x: [&[f64]; 4]) {
     let len = y.len();
-    let [x0, x1, x2, x3] = x.map(|r| &r[..len]);
+    let [x0, x1, x2, x3] = x;
+    let (x0, x1, x2, x3) = (&x0[..len], &x1[..len], &x2[..len], &x3[..len]);
     for k in 0..len {
         y[k] -= (a[0] * x0[k] + a[1] * x1[k]) + (a[2] * x2[k] + a[3] * x3[k]);
     }

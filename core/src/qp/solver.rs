@@ -658,6 +658,7 @@ impl<const N: usize, const M: usize> QpSolver<N, M> {
         if !reuse {
             self.pattern_dims = None;
         }
+        let mut scan_len = 0;
         for i in 0..m {
             let (lo, hi) = (p.lb_a[i], p.ub_a[i]);
             let row = &p.a[i][..n];
@@ -685,11 +686,17 @@ impl<const N: usize, const M: usize> QpSolver<N, M> {
                 return Err(Status::Infeasible);
             }
             self.row_norm[i] = norm;
+            // The rows the feasibility scan looks at, as `list_scan_rows` lists them.
+            let free = lo == f64::NEG_INFINITY && hi == f64::INFINITY;
+            if norm > 0.0 && !free {
+                self.scan_rows[scan_len] = i as u16;
+                scan_len += 1;
+            }
         }
+        self.scan_len = scan_len;
         if !reuse {
             self.pattern_dims = Some((n, m));
         }
-        self.list_scan_rows();
         Ok(())
     }
 

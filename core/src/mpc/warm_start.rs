@@ -14,6 +14,14 @@ impl Mpc {
             .copy_within(SLACKS_PER_NODE..SLACKS_PER_NODE * n, 0);
         self.working_set = shifted_working_set(&self.working_set, n, self.config.rows_per_node());
     }
+
+    /// The working set a sample's first QP starts from when the previous sample's last QP
+    /// ended with `ws` (this configuration's horizon and rows): each entry a node earlier,
+    /// the new last node inheriting the rows of the one before it, as every sample's warm
+    /// start does. For tools that compare a warm start with where a QP ended.
+    pub fn shifted_working_set(&self, ws: &WorkingSet<QP_VARIABLES>) -> WorkingSet<QP_VARIABLES> {
+        shifted_working_set(ws, self.config.horizon, self.config.rows_per_node())
+    }
 }
 
 /// The working set `ws` of a horizon of `n` nodes with `rows` QP rows each, moved a node

@@ -1,7 +1,7 @@
 //! Which constraints hold with equality: the solver's result and its warm start.
 
 /// One side of one constraint of the QP.
-#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+#[derive(Clone, Copy, Debug, PartialEq, Eq, Hash)]
 pub enum ActiveConstraint {
     /// `x[j] = lb[j]`.
     LowerBound(u16),

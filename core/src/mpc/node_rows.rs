@@ -271,6 +271,7 @@ mod tests {
     use super::*;
     use crate::forecast::Pose;
     use crate::mpc::config::MpcConfig;
+    use crate::mpc::QP_VARIABLES;
     use crate::types::Vec3;
 
     #[test]
@@ -291,15 +292,34 @@ mod tests {
             .union(SlackSet::one(4))
             .union(SlackSet::one(13));
         mpc.lay_out_slacks(slacks);
-        let qp = mpc.solver.problem();
+        let with_slack = values_against_dense_rows(&mut mpc);
+        assert_eq!(mpc.row_values.variables(), 63);
+        // The rows of the three slacks' groups: node 3's joint rows (12 speed rows at
+        // least) and the Cartesian rows of nodes 1 and 7 (7 each).
+        assert!(with_slack >= 12 + 2 * 7, "{with_slack} rows with a slack");
+        // No slack, at another state: the Cartesian rows' gradients (and norms) change.
+        let state = RobotState {
+            theta: Joints::new(-0.4, -1.6, 1.9, -1.2, -1.4, 0.6),
+            theta_dot: Joints::new(-0.3, 0.2, -0.1, 0.4, 0.1, -0.2),
+        };
+        mpc.build_qp(&state, &[pose; 10], false);
+        mpc.lay_out_slacks(SlackSet::NONE);
+        assert_eq!(values_against_dense_rows(&mut mpc), 0);
+        assert_eq!(mpc.row_values.variables(), 60);
+    }
+
+    /// Checks every row's value and squared norm through the node states against the QP's
+    /// dense row, at an iterate of inputs of either sign and several sizes and small
+    /// slacks; returns how many of the rows carry a slack.
+    fn values_against_dense_rows(mpc: &mut Mpc) -> usize {
         let n = mpc.row_values.variables();
-        assert_eq!((n, qp.n()), (63, 63));
-        // Inputs of either sign and several sizes, then the three slacks.
-        let x: [f64; 63] = core::array::from_fn(|j| match j {
+        assert_eq!(mpc.solver.problem().n(), n);
+        let x: [f64; QP_VARIABLES] = core::array::from_fn(|j| match j {
             0..60 => libm::sin(1.7 * j as f64 + 0.3) * 3.0,
             _ => 0.01 * (j - 59) as f64,
         });
-        mpc.row_values.prepare(&x);
+        mpc.row_values.prepare(&x[..n]);
+        let qp = mpc.solver.problem();
         let mut with_slack = 0;
         let mut through_states = 0;
         for i in 0..qp.m() {
@@ -330,8 +350,6 @@ mod tests {
         let node_rows = mpc.config.rows_per_node() * mpc.config.horizon;
         assert_eq!(through_states, node_rows);
         assert!(node_rows < qp.m());
-        // The rows of the three slacks' groups: node 3's joint rows (12 speed rows at
-        // least) and the Cartesian rows of nodes 1 and 7 (7 each).
-        assert!(with_slack >= 12 + 2 * 7, "{with_slack} rows with a slack");
+        with_slack
     }
 }

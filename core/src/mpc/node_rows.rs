@@ -29,11 +29,11 @@ pub(super) enum RowKind {
 /// Column of a slack the QP does not carry.
 const ABSENT: u16 = u16::MAX;
 
-/// Where the scan finds a row's input part: component `joint` of node state vector
+/// A row's kind as stored, in the two indices the scan reads, so that its value is one
+/// load or one dot product without a dispatch: component `joint` of node state vector
 /// `vector` (speeds of nodes 1…N first, then angles from [`MAX_HORIZON`] on), or, with
 /// `joint` at [`CARTESIAN`], the row's gradient times angle vector `vector`; `vector` at
-/// [`DENSE`] for a row the solver multiplies out. The row's kind in the two indices the
-/// scan reads, so that its value is one load or one dot product without a dispatch.
+/// [`DENSE`] for a row the solver multiplies out.
 #[derive(Clone, Copy, Debug, PartialEq)]
 struct StateRef {
     vector: u8,
@@ -46,12 +46,15 @@ const CARTESIAN: u8 = NUM_JOINTS as u8;
 const DENSE: u8 = u8::MAX;
 
 impl StateRef {
+    const DENSE: StateRef = StateRef {
+        vector: DENSE,
+        joint: CARTESIAN,
+    };
+
+    /// How the scan reads a row of kind `kind`.
     fn of(kind: RowKind) -> StateRef {
         match kind {
-            RowKind::Dense => StateRef {
-                vector: DENSE,
-                joint: CARTESIAN,
-            },
+            RowKind::Dense => StateRef::DENSE,
             RowKind::Speed { node, joint } => StateRef {
                 vector: node,
                 joint,
@@ -66,6 +69,23 @@ impl StateRef {
             },
         }
     }
+
+    /// The kind [`StateRef::of`] stored.
+    fn kind(self) -> RowKind {
+        let h = MAX_HORIZON as u8;
+        match (self.vector, self.joint) {
+            (DENSE, _) => RowKind::Dense,
+            (vector, CARTESIAN) => RowKind::Cartesian { node: vector - h },
+            (vector, joint) if vector < h => RowKind::Speed {
+                node: vector,
+                joint,
+            },
+            (vector, joint) => RowKind::Angle {
+                node: vector - h,
+                joint,
+            },
+        }
+    }
 }
 
 /// The row kinds of a QP built by the MPC, the Cartesian rows' gradients, the rows'
@@ -73,8 +93,7 @@ impl StateRef {
 /// asks about.
 #[derive(Clone)]
 pub(super) struct NodeStateRows {
-    kinds: [RowKind; QP_ROWS],
-    /// Each row's kind as the scan reads it.
+    /// Each row's kind.
     refs: [StateRef; QP_ROWS],
     /// Each row's Σ a_ij² over its inputs (kept as kinds, gradients and the model change).
     input_norm_sq: [f64; QP_ROWS],
@@ -104,11 +123,7 @@ pub(super) struct NodeStateRows {
 impl NodeStateRows {
     pub const fn new() -> Self {
         NodeStateRows {
-            kinds: [RowKind::Dense; QP_ROWS],
-            refs: [StateRef {
-                vector: DENSE,
-                joint: CARTESIAN,
-            }; QP_ROWS],
+            refs: [StateRef::DENSE; QP_ROWS],
             input_norm_sq: [0.0; QP_ROWS],
             gradients: [Joints::new(0.0, 0.0, 0.0, 0.0, 0.0, 0.0); QP_ROWS],
             slacks: [RowSlack::NONE; QP_ROWS],
@@ -144,7 +159,7 @@ impl NodeStateRows {
     /// Σ a_ij² over row `row`'s inputs, from its kind (0 for a dense row, which the
     /// solver sums itself).
     fn input_norm_squared_of(&self, row: usize) -> f64 {
-        match self.kinds[row] {
+        match self.kind(row) {
             RowKind::Dense => 0.0,
             RowKind::Speed { node, .. } => self.speed_norm_sq[node as usize],
             RowKind::Angle { node, .. } => self.angle_norm_sq[node as usize],
@@ -180,20 +195,19 @@ impl NodeStateRows {
 
     /// Row `row` is of kind `kind`.
     pub fn set_kind(&mut self, row: usize, kind: RowKind) {
-        self.kinds[row] = kind;
         self.refs[row] = StateRef::of(kind);
         self.input_norm_sq[row] = self.input_norm_squared_of(row);
     }
 
     /// What row `row` is.
     pub fn kind(&self, row: usize) -> RowKind {
-        self.kinds[row]
+        self.refs[row].kind()
     }
 
     /// The gradient of Cartesian row `row`.
     pub fn set_gradient(&mut self, row: usize, gradient: &Joints) {
         self.gradients[row] = *gradient;
-        if let RowKind::Cartesian { node } = self.kinds[row] {
+        if let RowKind::Cartesian { node } = self.kind(row) {
             self.input_norm_sq[row] = gradient.norm_squared() * self.angle_norm_sq[node as usize];
         }
     }
@@ -273,6 +287,19 @@ mod tests {
     use crate::mpc::config::MpcConfig;
     use crate::mpc::QP_VARIABLES;
     use crate::types::Vec3;
+
+    #[test]
+    fn every_row_kind_is_stored_as_it_was_set() {
+        let check = |kind: RowKind| assert_eq!(StateRef::of(kind).kind(), kind);
+        check(RowKind::Dense);
+        for node in 0..MAX_HORIZON as u8 {
+            check(RowKind::Cartesian { node });
+            for joint in 0..NUM_JOINTS as u8 {
+                check(RowKind::Speed { node, joint });
+                check(RowKind::Angle { node, joint });
+            }
+        }
+    }
 
     #[test]
     fn node_state_values_equal_the_dense_rows() {

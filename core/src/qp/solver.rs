@@ -15,6 +15,29 @@ const AT_LOWER: i8 = 1;
 /// Per-constraint state: active at its upper side.
 const AT_UPPER: i8 = -1;
 
+/// True if the feasibility scan looks at a row of norm `norm` and sides `lo`, `hi` (the
+/// rows listed in `scan_rows`): a nonzero row with a finite side.
+#[inline]
+fn scanned(norm: f64, lo: f64, hi: f64) -> bool {
+    norm > 0.0 && !(lo == f64::NEG_INFINITY && hi == f64::INFINITY)
+}
+
+/// Makes constraint `c`, violated by `violation` (scaled) on a side with bound `b`, the
+/// `best` candidate to enter if the violation is beyond the tolerance `tol` (relative to
+/// the bound) and larger than the best one's.
+#[inline(always)]
+fn consider(
+    best: &mut Option<(ActiveConstraint, f64)>,
+    c: ActiveConstraint,
+    violation: f64,
+    b: f64,
+    tol: f64,
+) {
+    if violation > tol * (1.0 + libm::fabs(b)) && best.is_none_or(|(_, v)| violation > v) {
+        *best = Some((c, violation));
+    }
+}
+
 /// True if an all-zero row (value 0) violates its bounds `lo ≤ 0 ≤ hi` beyond the primal
 /// tolerance.
 fn zero_row_violated(lo: f64, hi: f64, settings: &Settings) -> bool {
@@ -301,6 +324,7 @@ impl<const N: usize, const M: usize> QpSolver<N, M> {
     /// Cuts the row supports to the first `n` columns and recomputes the norms (and the
     /// check of rows left empty) of the first m rows.
     fn cut_rows_to(&mut self, n: usize, settings: &Settings) -> Result<(), Status> {
+        let mut scan_len = 0;
         for i in 0..self.problem.m() {
             let s = &mut self.row_support[i];
             *s = s.cut_to(n);
@@ -311,8 +335,12 @@ impl<const N: usize, const M: usize> QpSolver<N, M> {
                 return Err(Status::Infeasible);
             }
             self.row_norm[i] = norm;
+            if scanned(norm, lo, hi) {
+                self.scan_rows[scan_len] = i as u16;
+                scan_len += 1;
+            }
         }
-        self.list_scan_rows();
+        self.scan_len = scan_len;
         Ok(())
     }
 
@@ -686,9 +714,7 @@ impl<const N: usize, const M: usize> QpSolver<N, M> {
                 return Err(Status::Infeasible);
             }
             self.row_norm[i] = norm;
-            // The rows the feasibility scan looks at, as `list_scan_rows` lists them.
-            let free = lo == f64::NEG_INFINITY && hi == f64::INFINITY;
-            if norm > 0.0 && !free {
+            if scanned(norm, lo, hi) {
                 self.scan_rows[scan_len] = i as u16;
                 scan_len += 1;
             }
@@ -698,21 +724,6 @@ impl<const N: usize, const M: usize> QpSolver<N, M> {
             self.pattern_dims = Some((n, m));
         }
         Ok(())
-    }
-
-    /// Lists the rows the feasibility scan looks at (see `scan_rows`): those of the first m
-    /// with a nonzero norm and a finite side.
-    fn list_scan_rows(&mut self) {
-        let p = &self.problem;
-        let mut len = 0;
-        for i in 0..p.m() {
-            let free = p.lb_a[i] == f64::NEG_INFINITY && p.ub_a[i] == f64::INFINITY;
-            if self.row_norm[i] > 0.0 && !free {
-                self.scan_rows[len] = i as u16;
-                len += 1;
-            }
-        }
-        self.scan_len = len;
     }
 
     /// Adds `c` to the working set without a step (equalities, warm start); skipped when
@@ -841,35 +852,28 @@ impl<const N: usize, const M: usize> QpSolver<N, M> {
         let p = &self.problem;
         let tol = settings.primal_tolerance;
         let mut best: Option<(ActiveConstraint, f64)> = None;
-        // Takes (c, violation v of a side with bound b) if it beats the best so far.
-        let mut consider = |c: ActiveConstraint, v: f64, b: f64| {
-            let beats = best.is_none_or(|(_, best_v)| v > best_v);
-            if v > tol * (1.0 + libm::fabs(b)) && beats {
-                best = Some((c, v));
-            }
-            best.is_some()
-        };
         for j in 0..n {
             if self.bound_state[j] != INACTIVE {
                 continue;
             }
             let xj = self.x[j];
-            let found = if xj < p.lb[j] {
-                consider(
+            let (c, violation, b) = if xj < p.lb[j] {
+                (
                     ActiveConstraint::LowerBound(j as u16),
                     p.lb[j] - xj,
                     p.lb[j],
                 )
             } else if xj > p.ub[j] {
-                consider(
+                (
                     ActiveConstraint::UpperBound(j as u16),
                     xj - p.ub[j],
                     p.ub[j],
                 )
             } else {
-                false
+                continue;
             };
-            if any && found {
+            consider(&mut best, c, violation, b, tol);
+            if any && best.is_some() {
                 return best;
             }
         }
@@ -896,7 +900,6 @@ impl<const N: usize, const M: usize> QpSolver<N, M> {
         let n = self.problem.n();
         let tol = settings.primal_tolerance;
         let travelled = self.travelled;
-        let mut best_v = best.map_or(f64::NEG_INFINITY, |(_, v)| v);
         for k in 0..self.scan_len {
             let i = self.scan_rows[k] as usize;
             if self.row_state[i] != INACTIVE || self.row_clear_until[i] > travelled {
@@ -936,10 +939,7 @@ impl<const N: usize, const M: usize> QpSolver<N, M> {
             } else {
                 continue;
             };
-            if violation > tol * (1.0 + libm::fabs(b)) && (best.is_none() || violation > best_v) {
-                best = Some((c, violation));
-                best_v = violation;
-            }
+            consider(&mut best, c, violation, b, tol);
             if any && best.is_some() {
                 return best;
             }
